@@ -1,0 +1,27 @@
+"""MJX scenes, the pure-JAX renderer, scripted experts and demonstrations."""
+from __future__ import annotations
+
+from envs.core import Env, State, Task, validate_placements
+from envs.peg_in_cup import PegInCup
+
+_TASKS = {"peg_in_cup": PegInCup}
+TASKS = tuple(_TASKS)
+
+_ENV_KEYS = {"image_size", "frame_stack", "solver_iterations", "ls_iterations"}
+
+
+def make(name: str, **overrides) -> Env:
+    """Build a task's `Env`.  Overrides go to the Env (image_size, frame_stack, ...) or the Task's fields."""
+    if name not in _TASKS:
+        raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(TASKS)}")
+    env_kwargs = {k: overrides.pop(k) for k in list(overrides) if k in _ENV_KEYS}
+    task_cls = _TASKS[name]
+    fields = {f.name for f in __import__("dataclasses").fields(task_cls)}
+    unknown = set(overrides) - fields
+    if unknown:
+        raise ValueError(f"unknown overrides for {name!r}: {sorted(unknown)}; "
+                         f"valid: {sorted(fields | _ENV_KEYS)}")
+    return Env(task_cls(**overrides), **env_kwargs)
+
+
+__all__ = ["Env", "State", "Task", "TASKS", "make", "validate_placements"]
