@@ -25,7 +25,9 @@ STEP_SIZE = 0.04  # metres per unit action per step
 HOME_TIP = np.array([0.0, 0.0, 0.17])  # peg tip at qpos = 0
 TIP_BELOW_GRIPPER = 0.11
 RIM_HEIGHT = 0.071
-INNER_RADIUS = 0.026  # ring radius 0.032 minus wall capsule radius 0.006
+RING_RADIUS = 0.022  # wall capsule centres
+WALL_RADIUS = 0.004
+INNER_RADIUS = RING_RADIUS - WALL_RADIUS
 APPROACH_HEIGHT = 0.105  # tip height while moving over the cup
 INSERT_HEIGHT = 0.02
 N_WALL = 10
@@ -38,8 +40,9 @@ def _walls_xml() -> str:
     walls = []
     for i in range(N_WALL):
         a = 2 * np.pi * i / N_WALL
-        walls.append(f'<geom name="wall{i}" type="capsule" size="0.006 0.03" '
-                     f'pos="{0.032 * np.cos(a):.5f} {0.032 * np.sin(a):.5f} 0.035" group="3" rgba="0 0 0 1"/>')
+        walls.append(f'<geom name="wall{i}" type="capsule" size="{WALL_RADIUS} 0.031" '
+                     f'pos="{RING_RADIUS * np.cos(a):.5f} {RING_RADIUS * np.sin(a):.5f} 0.035" group="3" '
+                     f'rgba="0 0 0 1"/>')
     return "\n        ".join(walls)
 
 
@@ -65,9 +68,9 @@ XML = f"""
     <geom name="rail_right" type="box" size="0.02 0.4 0.02" pos="0.32 0 0.4" rgba="0.3 0.3 0.35 1"/>
     <camera name="front" pos="0 -0.42 0.52" xyaxes="1 0 0 0 0.74 0.67" fovy="45"/>
     <body name="cup" mocap="true" pos="0 0 0">
-        <geom name="cup_body" type="cylinder" size="0.038 0.035" pos="0 0 0.035" rgba="0.15 0.45 0.85 1"/>
-        <geom name="cup_rim" type="cylinder" size="0.04 0.002" pos="0 0 0.07" rgba="0.95 0.95 0.95 1"/>
-        <geom name="cup_opening" type="cylinder" size="0.026 0.001" pos="0 0 0.0725" rgba="0.05 0.1 0.25 1"/>
+        <geom name="cup_body" type="cylinder" size="0.027 0.035" pos="0 0 0.035" rgba="0.15 0.45 0.85 1"/>
+        <geom name="cup_rim" type="cylinder" size="0.029 0.002" pos="0 0 0.07" rgba="0.95 0.95 0.95 1"/>
+        <geom name="cup_opening" type="cylinder" size="0.018 0.001" pos="0 0 0.0725" rgba="0.05 0.1 0.25 1"/>
         {_walls_xml()}
     </body>
     <body name="carriage" pos="0 0 0.4">
@@ -82,7 +85,7 @@ XML = f"""
           <geom name="palm" type="box" size="0.035 0.02 0.012" pos="0 0 -0.01" rgba="0.25 0.25 0.25 1" mass="0.1"/>
           <geom name="finger_l" type="box" size="0.006 0.012 0.03" pos="-0.018 0 -0.045" rgba="0.2 0.2 0.2 1" mass="0.02"/>
           <geom name="finger_r" type="box" size="0.006 0.012 0.03" pos="0.018 0 -0.045" rgba="0.2 0.2 0.2 1" mass="0.02"/>
-          <geom name="peg" type="capsule" size="0.01 0.04" pos="0 0 -0.06" rgba="0.9 0.15 0.15 1"
+          <geom name="peg" type="capsule" size="0.008 0.042" pos="0 0 -0.06" rgba="0.9 0.15 0.15 1"
                 contype="1" conaffinity="1" mass="0.05"/>
           <site name="tip" pos="0 0 -{TIP_BELOW_GRIPPER}"/>
         </body>

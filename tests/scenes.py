@@ -15,7 +15,7 @@ ALL_GEOMS_XML = """
     <body name="rig" pos="0 -0.9 0.7">
       <joint name="rig_x" type="slide" axis="1 0 0"/>
       <joint name="rig_yaw" type="hinge" axis="0 0 1"/>
-      <geom type="sphere" size="0.01" group="3"/>
+      <geom type="sphere" size="0.01" group="4"/>
       <camera name="eye" pos="0 0 0" xyaxes="1 0 0 0 0.6 0.8" fovy="60"/>
     </body>
   </worldbody>

@@ -1,0 +1,158 @@
+"""The environment API on peg-in-cup: physics vs MuJoCo C, calibration, purity, bad input."""
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+import envs
+from envs import peg_in_cup as pic
+
+OFFSET_SCALE = 0.2  # the residual's reach used by FISH (NOTES.md)
+
+
+@pytest.fixture(scope="module")
+def expert_roll(peg_env):
+    return jax.jit(jax.vmap(lambda p: peg_env.rollout(peg_env.expert_action, p)))
+
+
+def _replay_policy(env, demos, oracle: bool):
+    """Nearest demo (by placement) replayed open-loop, optionally plus the oracle offset."""
+    acts, plc = jnp.asarray(demos.actions), jnp.asarray(demos.placements)
+    s = env.task.step_size
+    demo_ctrl = jnp.cumsum(acts * s, axis=1) - acts * s  # servo targets before step t
+
+    def run(placement):
+        i = jnp.argmin(jnp.linalg.norm(plc - placement, axis=1))
+        delta = placement - plc[i]
+
+        def policy(state):
+            a_b = acts[i, jnp.minimum(state.t, env.episode_length - 1)]
+            done = state.data.ctrl[:2] - demo_ctrl[i, state.t, :2]
+            off = jnp.clip((delta - done) / (OFFSET_SCALE * s), -1, 1)
+            off = jnp.concatenate([off, jnp.zeros(1)]) * env.guide_mask
+            return jnp.clip(a_b + OFFSET_SCALE * off * oracle, -1, 1)
+
+        states, _ = env.rollout(policy, placement)
+        return states.success[-1]
+
+    return jax.jit(jax.vmap(run))
+
+
+def test_expert_succeeds_everywhere(peg_env, expert_roll, peg_demos):
+    assert peg_demos.success.all()
+    states, actions = expert_roll(jnp.asarray(peg_env.eval_placements))
+    assert bool(states.success[:, -1].all())
+    assert float(jnp.abs(actions).max()) <= 1.0
+    sampled = peg_env.sample_placements(jax.random.PRNGKey(7), 50)
+    states, _ = expert_roll(sampled)
+    assert float(states.success[:, -1].mean()) == 1.0
+
+
+def test_open_loop_needs_adaptation_and_oracle_offset_fixes_it(peg_env, peg_demos):
+    sampled = peg_env.sample_placements(jax.random.PRNGKey(11), 50)
+    eval_p = jnp.asarray(peg_env.eval_placements)
+    open_loop = _replay_policy(peg_env, peg_demos, oracle=False)
+    oracle = _replay_policy(peg_env, peg_demos, oracle=True)
+    assert float(open_loop(eval_p).mean()) <= 0.3
+    assert float(open_loop(sampled).mean()) <= 0.3
+    assert bool(oracle(eval_p).all())
+    assert bool(oracle(sampled).all())
+
+
+def test_mjx_matches_mujoco_c(peg_env, expert_roll):
+    """Replay the MJX expert's actions in MuJoCo C; tip and joint trajectories agree to 2 mm."""
+    placements = jnp.asarray(peg_env.eval_placements[:3])
+    states, actions = expert_roll(placements)
+    m = peg_env.mj_model
+    for k in range(len(placements)):
+        d = mujoco.MjData(m)
+        d.mocap_pos[0, :2] = np.asarray(placements[k])
+        mujoco.mj_forward(m, d)
+        tips, qpos = [d.site_xpos[0].copy()], [d.qpos.copy()]
+        lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
+        for a in np.asarray(actions[k]):
+            d.ctrl[:] = np.clip(d.ctrl + peg_env.task.step_size * a, lo, hi)
+            for _ in range(peg_env.task.substeps):
+                mujoco.mj_step(m, d)
+            mujoco.mj_forward(m, d)
+            tips.append(d.site_xpos[0].copy())
+            qpos.append(d.qpos.copy())
+        np.testing.assert_allclose(np.asarray(states.data.site_xpos[k, :, 0]), np.array(tips), atol=2e-3)
+        np.testing.assert_allclose(np.asarray(states.data.qpos[k]), np.array(qpos), atol=2e-3)
+        assert np.linalg.norm(np.array(tips)[-1, :2] - np.asarray(placements[k])) < pic.INNER_RADIUS
+
+
+def test_random_bound_actions_stay_finite_and_in_scene(peg_env):
+    n = 64
+    placements = peg_env.sample_placements(jax.random.PRNGKey(3), n)
+    keys = jax.random.split(jax.random.PRNGKey(4), n)
+
+    def run(p, key):
+        signs = jnp.sign(jax.random.normal(key, (peg_env.episode_length, peg_env.action_size)))
+        state = peg_env.reset(key, p)
+
+        def body(s, a):
+            s = peg_env.step(s, a)
+            return s, (s.data.qpos, s.data.site_xpos[0], s.obs.mean())
+
+        return jax.lax.scan(body, state, signs)[1]
+
+    qpos, tip, obs_mean = jax.jit(jax.vmap(run))(placements, keys)
+    assert bool(jnp.isfinite(qpos).all() & jnp.isfinite(tip).all())
+    lo, hi = peg_env.mj_model.jnt_range[:, 0], peg_env.mj_model.jnt_range[:, 1]
+    assert bool(((qpos >= lo - 0.01) & (qpos <= hi + 0.01)).all())
+    assert bool((tip[..., 2] > -0.005).all())  # the peg never goes through the table
+    assert bool((obs_mean > 10).all())
+
+
+def test_purity_and_vmap_equivalence(peg_env):
+    p = jnp.asarray(peg_env.eval_placements[:4])
+    key = jax.random.PRNGKey(0)
+    step = jax.jit(peg_env.step)
+    reset = jax.jit(peg_env.reset)
+    a = jnp.array([0.5, -0.3, -0.8])
+    s1 = step(reset(key, p[0]), a)
+    s2 = step(reset(key, p[0]), a)
+    np.testing.assert_array_equal(np.asarray(s1.obs), np.asarray(s2.obs))
+    batch = jax.jit(jax.vmap(lambda q: peg_env.step(peg_env.reset(key, q), a)))(p)
+    for i in range(4):
+        single = step(reset(key, p[i]), a)
+        np.testing.assert_allclose(np.asarray(batch.data.qpos[i]), np.asarray(single.data.qpos), rtol=1e-5, atol=1e-6)
+        diff = np.abs(np.asarray(batch.obs[i], int) - np.asarray(single.obs, int))
+        assert (diff > 1).mean() < 0.001  # float reassociation may flip an edge pixel
+
+
+def test_frame_stack():
+    env = envs.make("peg_in_cup", frame_stack=3, image_size=32)
+    s0 = env.reset(jax.random.PRNGKey(0), env.eval_placements[0])
+    assert s0.obs.shape == (32, 32, 9) and s0.obs.dtype == jnp.uint8
+    s1 = env.step(s0, jnp.array([1.0, 0.0, 0.0]))
+    np.testing.assert_array_equal(np.asarray(s1.obs[..., :6]), np.asarray(s0.obs[..., 3:]))
+
+
+def test_api_surface(peg_env):
+    assert envs.TASKS == ("peg_in_cup",)
+    e = peg_env
+    assert e.action_size == 3 and e.episode_length == 20
+    assert e.demo_placements.shape == (3, 2) and e.eval_placements.shape == (10, 2)
+    d = np.linalg.norm(e.eval_placements[:, None] - e.demo_placements[None], axis=-1)
+    assert d.min() > 0.015  # disjoint from the demo placements
+    np.testing.assert_array_equal(e.guide_mask, [1, 1, 0])
+    s = e.reset(jax.random.PRNGKey(0), e.eval_placements[0])
+    assert s.obs.shape == (84, 84, 3) and not bool(s.success) and int(s.t) == 0
+    assert float(e.dense_reward(s)) < 0
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="peg_in_cup"):
+        envs.make("no_such_task")
+    with pytest.raises(ValueError, match="unknown overrides"):
+        envs.make("peg_in_cup", bogus=1)
+    with pytest.raises(ValueError, match="outside the region"):
+        envs.make("peg_in_cup", eval_placements=np.array([[0.5, 0.0]]))
+    with pytest.raises(ValueError, match="shape"):
+        envs.make("peg_in_cup", demo_placements=np.zeros((3, 3)))
+    env = envs.make("peg_in_cup")
+    with pytest.raises(ValueError, match="outside"):
+        env.validate_placements([[0.0, 0.3]])

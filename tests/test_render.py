@@ -1,0 +1,101 @@
+"""Renderer geometry against MuJoCo's own OpenGL renderer (segmentation), and purity."""
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from envs import render as R
+from tests.scenes import ALL_GEOMS_XML
+
+
+def _mujoco_renderer(model, h, w):
+    try:
+        r = mujoco.Renderer(model, h, w)
+    except Exception as e:  # no GL available
+        if os.environ.get("CI"):
+            raise
+        pytest.skip(f"MuJoCo renderer unavailable: {e}")
+    r.enable_segmentation_rendering()
+    return r
+
+
+def _reference_ids(renderer, data, camera):
+    renderer.update_scene(data, camera=camera)
+    seg = renderer.render()
+    return np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
+
+
+def _agreement(mj_model, qpos_list, camera, mocap_list=None, size=84):
+    mjx_model = mjx.put_model(mj_model)
+    seg = jax.jit(lambda d: R.segmentation(mjx_model, d, camera, size, size))
+    ren = _mujoco_renderer(mj_model, size, size)
+    data = mujoco.MjData(mj_model)
+    scores = []
+    for i, q in enumerate(qpos_list):
+        data.qpos[:] = q
+        if mocap_list is not None:
+            data.mocap_pos[:] = mocap_list[i]
+        mujoco.mj_forward(mj_model, data)
+        ref = _reference_ids(ren, data, camera)
+        ours = np.asarray(seg(mjx.put_data(mj_model, data)))
+        scores.append((ours == ref).mean())
+        assert len(np.unique(ref)) > 2  # the view is not empty
+    ren.close()
+    return np.array(scores)
+
+
+def test_all_geom_types_body_camera():
+    m = mujoco.MjModel.from_xml_string(ALL_GEOMS_XML)
+    assert set(np.unique(m.geom_type)) >= set(R.SUPPORTED_TYPES)
+    rng = np.random.default_rng(0)
+    qs = [np.array([rng.uniform(-0.25, 0.25), rng.uniform(-0.5, 0.5)]) for _ in range(10)]
+    scores = _agreement(m, qs, "eye")
+    assert scores.min() >= 0.97, scores
+
+
+def test_peg_in_cup_camera(peg_env):
+    rng = np.random.default_rng(1)
+    lo, hi = peg_env.mj_model.jnt_range[:, 0], peg_env.mj_model.jnt_range[:, 1]
+    qs = [rng.uniform(lo, hi) for _ in range(10)]
+    cups = [np.array([[*rng.uniform(-0.08, 0.08, 2), 0.0]]) for _ in range(10)]
+    scores = _agreement(peg_env.mj_model, qs, peg_env.camera, cups)
+    assert scores.min() >= 0.97, scores
+
+
+def test_hidden_group_and_background():
+    m = mujoco.MjModel.from_xml_string(ALL_GEOMS_XML)
+    mm = mjx.put_model(m)
+    d = mjx.forward(mm, mjx.make_data(mm))
+    seg = np.asarray(R.segmentation(mm, d, "eye", 32, 32))
+    hidden = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "hidden")
+    assert hidden not in seg
+    assert (seg == -1).any() and (seg >= 0).any()
+    assert (np.asarray(R.segmentation(mm, d, "eye", 32, 32, groups=(0, 3))) == hidden).any()
+
+
+def test_render_jit_vmap_and_rows():
+    m = mujoco.MjModel.from_xml_string(ALL_GEOMS_XML)
+    mm = mjx.put_model(m)
+    d0 = mjx.make_data(mm)
+    qs = jnp.array([[0.0, 0.0], [0.1, 0.2], [-0.1, -0.3]])
+    batch = jax.vmap(lambda q: mjx.forward(mm, d0.replace(qpos=q)))(qs)
+    f = jax.jit(jax.vmap(lambda d: R.render(mm, d, "eye", 40, 48)))
+    imgs = np.asarray(f(batch))
+    assert imgs.shape == (3, 40, 48, 3) and imgs.dtype == np.uint8
+    single = np.asarray(R.render(mm, mjx.forward(mm, d0.replace(qpos=qs[1])), "eye", 40, 48))
+    assert np.abs(imgs[1].astype(int) - single.astype(int)).max() <= 1
+    # The floor is below the horizon: the bottom row is floor-coloured, the top row background.
+    assert imgs[0, -1].mean() > 50 and imgs[0, 0].max() == 0
+    # Shading: the lit floor is not one flat colour once the sphere's shading is seen.
+    assert len(np.unique(imgs[0].reshape(-1, 3), axis=0)) > 20
+
+
+def test_bad_camera():
+    m = mujoco.MjModel.from_xml_string(ALL_GEOMS_XML)
+    mm = mjx.put_model(m)
+    with pytest.raises(ValueError, match="not found"):
+        R.camera_id(mm, "nope")
