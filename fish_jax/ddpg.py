@@ -1,0 +1,153 @@
+"""Residual n-step DDPG (FISH phase 2): actor (z, a_b) -> offset ⊙ mask, twin-Q critic.
+
+Executed action: clip(a_b + offset_scale * a_r, -1, 1), where a_r is the masked actor
+output plus masked, clipped Gaussian noise (what the critic sees).  Critic: clipped
+double Q with n-step targets from the replay, soft target update.  Stabilisers against
+the early critic driving offsets to the bounds (NOTES.md): a small last actor layer, a
+critic warm-up (no actor updates for the first `critic_warmup` updates), delayed actor
+updates (every `actor_delay` updates, TD3-style) and a separate actor learning rate.
+"""
+from __future__ import annotations
+
+from typing import Any, NamedTuple
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+
+@struct.dataclass
+class DDPGConfig:
+    """Defaults follow the authors' code (NOTES.md) unless noted; static fields shape the program."""
+    offset_scale: float = 0.2
+    actor_lr: float = 1e-4
+    critic_lr: float = 1e-4
+    tau: float = 0.01
+    gamma: float = 0.99
+    std: float = 0.1
+    std_clip: float = 0.3
+    critic_warmup: int = 0
+    actor_delay: int = 1
+    hidden: int = struct.field(pytree_node=False, default=1024)
+    n_step: int = struct.field(pytree_node=False, default=3)
+    batch_size: int = struct.field(pytree_node=False, default=256)
+    actor_tile: int = struct.field(pytree_node=False, default=100)
+    critic_tile: int = struct.field(pytree_node=False, default=50)
+    use_base_action: bool = struct.field(pytree_node=False, default=True)
+    actor_out_init: float = struct.field(pytree_node=False, default=1e-3)
+
+
+def _mlp(x, hidden, out, out_init=None):
+    x = nn.relu(nn.Dense(hidden)(x))
+    x = nn.relu(nn.Dense(hidden)(x))
+    init = nn.initializers.lecun_normal() if out_init is None else nn.initializers.uniform(out_init)
+    return nn.Dense(out, kernel_init=init)(x)
+
+
+class Actor(nn.Module):
+    action_dim: int
+    hidden: int = 1024
+    tile: int = 100
+    use_base_action: bool = True
+    out_init: float = 1e-3
+
+    @nn.compact
+    def __call__(self, z, a_b):
+        x = jnp.concatenate([z, jnp.tile(a_b, self.tile)], -1) if self.use_base_action else z
+        return jnp.tanh(_mlp(x, self.hidden, self.action_dim, self.out_init))
+
+
+class Critic(nn.Module):
+    hidden: int = 1024
+    tile: int = 50
+    use_base_action: bool = True
+
+    @nn.compact
+    def __call__(self, z, a_b, a_r):
+        parts = [z, jnp.tile(a_b, self.tile)] if self.use_base_action else [z]
+        x = jnp.concatenate(parts + [jnp.tile(a_r, self.tile)], -1)
+        return _mlp(x, self.hidden, 1)[..., 0], _mlp(x, self.hidden, 1)[..., 0]
+
+
+class AgentState(NamedTuple):
+    actor: Any
+    critic: Any
+    critic_target: Any
+    actor_opt: Any
+    critic_opt: Any
+    updates: jax.Array
+
+
+def networks(config: DDPGConfig, action_dim: int):
+    actor = Actor(action_dim, config.hidden, config.actor_tile, config.use_base_action, config.actor_out_init)
+    critic = Critic(config.hidden, config.critic_tile, config.use_base_action)
+    return actor, critic
+
+
+def _optimizers(config: DDPGConfig):
+    # learning rates are traced leaves, so a sweep over them can be a vmap
+    return optax.adam(config.actor_lr), optax.adam(config.critic_lr)
+
+
+def agent_init(rng, config: DDPGConfig, feat_dim: int, action_dim: int) -> AgentState:
+    actor, critic = networks(config, action_dim)
+    ka, kc = jax.random.split(rng)
+    z, a = jnp.zeros((1, feat_dim)), jnp.zeros((1, action_dim))
+    pa, pc = actor.init(ka, z, a), critic.init(kc, z, a, a)
+    opt_a, opt_c = _optimizers(config)
+    return AgentState(pa, pc, pc, opt_a.init(pa), opt_c.init(pc), jnp.zeros((), jnp.int32))
+
+
+def explore_noise(rng, shape, std, clip):
+    return jnp.clip(std * jax.random.normal(rng, shape), -clip, clip)
+
+
+def act(config: DDPGConfig, actor_params, z, a_b, mask, rng=None, std=None):
+    """(a_r, executed action).  rng=None gives the deterministic (evaluation) policy."""
+    actor, _ = networks(config, a_b.shape[-1])
+    a_r = actor.apply(actor_params, z, a_b)
+    if rng is not None:
+        s = config.std if std is None else std
+        a_r = jnp.clip(a_r + explore_noise(rng, a_r.shape, s, config.std_clip), -1.0, 1.0)
+    a_r = a_r * mask
+    return a_r, jnp.clip(a_b + config.offset_scale * a_r, -1.0, 1.0)
+
+
+def update(config: DDPGConfig, state: AgentState, batch, mask, rng):
+    """One critic update, one (gated) actor update and a soft target update; returns (state, metrics)."""
+    actor, critic = networks(config, batch.a_b.shape[-1])
+    opt_a, opt_c = _optimizers(config)
+    k1, k2 = jax.random.split(rng)
+
+    next_a_r = actor.apply(state.actor, batch.next_z, batch.next_a_b)
+    next_a_r = jnp.clip(next_a_r + explore_noise(k1, next_a_r.shape, config.std, config.std_clip), -1, 1) * mask
+    tq1, tq2 = critic.apply(state.critic_target, batch.next_z, batch.next_a_b, next_a_r)
+    target = jax.lax.stop_gradient(batch.reward + batch.discount * jnp.minimum(tq1, tq2))
+
+    def critic_loss(p):
+        q1, q2 = critic.apply(p, batch.z, batch.a_b, batch.a_r)
+        return jnp.mean((q1 - target) ** 2) + jnp.mean((q2 - target) ** 2), q1
+
+    (c_loss, q1), gc = jax.value_and_grad(critic_loss, has_aux=True)(state.critic)
+    upd, critic_opt = opt_c.update(gc, state.critic_opt, state.critic)
+    critic_params = optax.apply_updates(state.critic, upd)
+
+    def actor_loss(p):
+        a_r = actor.apply(p, batch.z, batch.a_b)
+        a_r = jnp.clip(a_r + explore_noise(k2, a_r.shape, config.std, config.std_clip), -1, 1) * mask
+        q1, q2 = critic.apply(critic_params, batch.z, batch.a_b, a_r)
+        return -jnp.mean(jnp.minimum(q1, q2))
+
+    a_loss, ga = jax.value_and_grad(actor_loss)(state.actor)
+    upd, actor_opt_new = opt_a.update(ga, state.actor_opt, state.actor)
+    actor_new = optax.apply_updates(state.actor, upd)
+    do_actor = (state.updates >= config.critic_warmup) & (state.updates % config.actor_delay == 0)
+    pick = lambda new, old: jax.tree.map(lambda a, b: jnp.where(do_actor, a, b), new, old)
+    target_params = jax.tree.map(lambda t, p: (1 - config.tau) * t + config.tau * p,
+                                 state.critic_target, critic_params)
+    new_state = AgentState(pick(actor_new, state.actor), critic_params, target_params,
+                           pick(actor_opt_new, state.actor_opt), critic_opt, state.updates + 1)
+    metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q": jnp.mean(q1), "target_q": jnp.mean(target)}
+    return new_state, metrics
