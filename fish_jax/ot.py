@@ -30,7 +30,7 @@ def sinkhorn_plan(cost: jax.Array, *, epsilon: float = EPSILON, n_iters: int = N
     """Entropic OT plan [T, T'] for a cost matrix with uniform marginals (ott-jax, fixed iterations)."""
     geom = geometry.Geometry(cost_matrix=cost, epsilon=epsilon)
     solver = sinkhorn.Sinkhorn(min_iterations=n_iters, max_iterations=n_iters, inner_iterations=1,
-                               threshold=-1.0)
+                               threshold=-1.0, implicit_diff=None)  # unrolled: grads through the scan
     out = solver(linear_problem.LinearProblem(geom))
     return out.matrix
 
