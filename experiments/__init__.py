@@ -1,0 +1,1 @@
+"""Experiments: the CLI (`python -m experiments.run`), reward check, plots and benchmarks."""

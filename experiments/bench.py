@@ -1,0 +1,320 @@
+"""`make bench`: side-by-side timings against the references, written to BENCHMARKS.md and JSON.
+
+Every figure is a ratio against its reference measured in the same run (median of
+several repetitions, with min and max).  `--quick` runs everything at a small size
+(exercised by the test suite so the harness cannot rot); `--e2e` adds FISH end to end.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def timed(fn, reps: int, warmup: int = 1) -> dict:
+    """Median/min/max seconds of `fn()` (which must block until its result is ready)."""
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        fn()
+        ts.append(time.perf_counter() - t0)
+    return {"median": float(np.median(ts)), "min": float(np.min(ts)), "max": float(np.max(ts)), "reps": reps}
+
+
+def _per(t: dict, n: int, unit: float = 1e3) -> dict:
+    return {k: (v / n * unit if k != "reps" else v) for k, v in t.items()}
+
+
+def _random_peg_datas(env, n, seed=0):
+    import mujoco
+    rng = np.random.default_rng(seed)
+    m = env.mj_model
+    lo, hi = m.jnt_range[:, 0], m.jnt_range[:, 1]
+    out = []
+    for _ in range(n):
+        d = mujoco.MjData(m)
+        d.qpos[:] = rng.uniform(lo, hi)
+        d.mocap_pos[0, :2] = rng.uniform(-0.08, 0.08, 2)
+        mujoco.mj_forward(m, d)
+        out.append(d)
+    return out
+
+
+def _mujoco_renderer(model, size):
+    import mujoco
+    try:
+        return mujoco.Renderer(model, size, size), None
+    except Exception as e:
+        return None, f"{type(e).__name__}: {e}"
+
+
+def bench_render(quick: bool) -> dict:
+    import envs
+    from envs import render as R
+    from mujoco import mjx
+    env = envs.make("peg_in_cup")
+    size, reps = 84, (3 if quick else 10)
+    batches = (1, 16) if quick else (1, 16, 64, 256)
+    datas = _random_peg_datas(env, max(batches))
+    res = {"scene": "peg_in_cup", "camera": env.camera, "size": size, "jax_ms_per_frame": {}}
+    ren, err = _mujoco_renderer(env.mj_model, size)
+    if ren is not None:
+        def mj():
+            for d in datas[:16]:
+                ren.update_scene(d, camera=env.camera)
+                ren.render()
+        res["mujoco_ms_per_frame"] = _per(timed(mj, reps), 16)
+        ren.close()
+    else:
+        res["mujoco_skipped"] = err
+    mm = env.mjx_model
+    for b in batches:
+        batch = jax.tree.map(lambda *x: jnp.stack(x), *[mjx.put_data(env.mj_model, d) for d in datas[:b]])
+        f = jax.jit(jax.vmap(lambda d: R.render(mm, d, env.camera_id, size, size)))
+        f(batch).block_until_ready()
+        res["jax_ms_per_frame"][str(b)] = _per(timed(lambda: f(batch).block_until_ready(), reps), b)
+    if "mujoco_ms_per_frame" in res:
+        ref = res["mujoco_ms_per_frame"]["median"]
+        res["speedup_vs_mujoco"] = {b: ref / v["median"] for b, v in res["jax_ms_per_frame"].items()}
+    return res
+
+
+def bench_env(quick: bool) -> dict:
+    import mujoco
+    import envs
+    env = envs.make("peg_in_cup")
+    reps = 2 if quick else 5
+    batches = (1, 16) if quick else (1, 4, 16, 64, 256)
+    res = {"task": "peg_in_cup", "substeps": env.task.substeps, "jax_ms_per_env_step": {}}
+    steps = 5
+    ren, err = _mujoco_renderer(env.mj_model, env.image_size)
+    m = env.mj_model
+    if ren is not None:
+        d = mujoco.MjData(m)
+        a = np.array([0.3, -0.2, -0.5])
+        lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
+
+        def c_loop():
+            for _ in range(steps):
+                d.ctrl[:] = np.clip(d.ctrl + env.task.step_size * a, lo, hi)
+                for _ in range(env.task.substeps):
+                    mujoco.mj_step(m, d)
+                ren.update_scene(d, camera=env.camera)
+                ren.render()
+        res["mujoco_c_ms_per_env_step"] = _per(timed(c_loop, reps), steps)
+        ren.close()
+    else:
+        res["mujoco_skipped"] = err
+    for b in batches:
+        placements = env.sample_placements(jax.random.PRNGKey(0), b)
+        states = jax.jit(jax.vmap(env.reset, in_axes=(None, 0)))(jax.random.PRNGKey(0), placements)
+        acts = jnp.tile(jnp.array([0.3, -0.2, -0.5]), (b, 1))
+
+        @jax.jit
+        def run(s):
+            return jax.lax.scan(lambda s, _: (jax.vmap(env.step)(s, acts), None), s, None, length=steps)[0]
+
+        run(states).obs.block_until_ready()
+        res["jax_ms_per_env_step"][str(b)] = _per(timed(lambda: run(states).obs.block_until_ready(), reps), b * steps)
+    if "mujoco_c_ms_per_env_step" in res:
+        ref = res["mujoco_c_ms_per_env_step"]["median"]
+        res["speedup_vs_c_loop"] = {b: ref / v["median"] for b, v in res["jax_ms_per_env_step"].items()}
+    return res
+
+
+def bench_ot(quick: bool) -> dict:
+    from fish_jax.ot import cosine_cost, ot_rewards
+    try:
+        import ot as pot
+    except ImportError as e:
+        pot = None
+        err = str(e)
+    n_ep, n_demo, d = (8, 3, 512) if quick else (64, 3, 512)
+    lengths = (25,) if quick else (25, 100, 400)
+    reps = 2 if quick else 5
+    rng = np.random.default_rng(0)
+    res = {"episodes": n_ep, "demos": n_demo, "dim": d, "epsilon": 0.01, "iters": 100, "by_T": {}}
+    for t in lengths:
+        x = rng.normal(size=(n_ep, t, d)).astype(np.float32)
+        y = rng.normal(size=(n_demo, t, d)).astype(np.float32)
+        xj, yj = jnp.asarray(x), jnp.asarray(y)
+        f = jax.jit(jax.vmap(lambda a: ot_rewards(a, yj)))
+        jax.block_until_ready(f(xj))
+        row = {"jax_ms_per_pair": _per(timed(lambda: jax.block_until_ready(f(xj)), reps), n_ep * n_demo)}
+        if pot is not None:
+            costs = np.asarray(jax.vmap(lambda a: cosine_cost(a, yj))(xj), np.float64)
+            n_pot = min(n_ep, 8 if t >= 400 else n_ep)
+            ua, ub = np.full(t, 1 / t), np.full(t, 1 / t)
+
+            def run_pot():
+                for i in range(n_pot):
+                    for j in range(n_demo):
+                        p = pot.sinkhorn(ua, ub, costs[i, j], reg=0.01, numItermax=100, stopThr=0.0)
+                        -(p * costs[i, j]).sum(1)
+            row["pot_ms_per_pair"] = _per(timed(run_pot, max(1, reps // 2)), n_pot * n_demo)
+            row["speedup_vs_pot"] = row["pot_ms_per_pair"]["median"] / row["jax_ms_per_pair"]["median"]
+        else:
+            row["pot_skipped"] = err
+        res["by_T"][str(t)] = row
+    return res
+
+
+def bench_encoder(quick: bool) -> dict:
+    try:
+        from experiments.bench_encoder import bench_encoder as be
+    except ImportError as e:
+        return {"skipped": f"encoder bench unavailable: {e}"}
+    return be(batch=8 if quick else 64, reps=2 if quick else 10, quick=quick)
+
+
+def bench_seeds(quick: bool) -> dict:
+    """The online training program for S seeds vmapped vs S runs one after another (compile apart)."""
+    import envs
+    from experiments import common
+    from fish_jax.ddpg import DDPGConfig
+    from fish_jax.train import TrainConfig, make_train
+    env = envs.make("peg_in_cup", image_size=84)
+    demos = common.get_demos(env)
+    p_envs = 4 if quick else 10
+    frames = env.episode_length * p_envs * (2 if quick else 3)
+    cfg = TrainConfig(frames=frames, parallel_envs=p_envs, seed_frames=env.episode_length * p_envs, bc_steps=1,
+                      bc_batch=8, ddpg=DDPGConfig(hidden=256 if quick else 1024, batch_size=64 if quick else 256))
+    program = make_train(common.env_fns(env), common.as_train_demos(demos), cfg)
+    n_rounds = cfg.for_env(common.env_fns(env)).rounds
+    bc1 = jax.jit(program.pretrain)(jax.random.PRNGKey(0))[0]
+    res = {"frames_per_seed": frames, "parallel_envs": p_envs, "note": "online phase only (BC excluded)", "by_S": {}}
+    one = jax.jit(lambda k, bc: program.rounds(*program.init(k, bc), n_rounds)[1]["ot_return"])
+    tc = time.perf_counter()
+    one.lower(jax.random.PRNGKey(0), bc1).compile()
+    res["compile_single_s"] = time.perf_counter() - tc
+    for s in ((1, 2) if quick else (1, 4, 8)):
+        keys = jax.random.split(jax.random.PRNGKey(1), s)
+        bcs = jax.tree.map(lambda x: jnp.stack([x] * s), bc1)
+        many = jax.jit(jax.vmap(lambda k, bc: program.rounds(*program.init(k, bc), n_rounds)[1]["ot_return"]))
+        tc = time.perf_counter()
+        many_c = many.lower(keys, bcs).compile()
+        compile_s = time.perf_counter() - tc
+        one_c = one.lower(keys[0], bc1).compile()
+        t_v = timed(lambda: jax.block_until_ready(many_c(keys, bcs)), 1, warmup=0)
+        t_s = timed(lambda: [jax.block_until_ready(one_c(k, bc1)) for k in keys], 1, warmup=0)
+        res["by_S"][str(s)] = {"vmapped_s": t_v, "sequential_s": t_s, "compile_vmapped_s": compile_s,
+                               "ratio_vmapped_over_sequential": t_v["median"] / t_s["median"]}
+    return res
+
+
+def machine_info() -> dict:
+    info = {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count(),
+            "jax": jax.__version__}
+    try:
+        import mujoco
+        info["mujoco"] = mujoco.__version__
+    except Exception:
+        pass
+    try:
+        cpu = subprocess.run(["lscpu"], capture_output=True, text=True).stdout
+        info["cpu"] = next((l.split(":", 1)[1].strip() for l in cpu.splitlines() if l.startswith("Model name")), "?")
+    except Exception:
+        pass
+    return info
+
+
+GOALS = """Goals: rendering >= 25x MuJoCo's renderer batched; environment pipeline >= 2x the C loop at batch 64;
+OT >= 30x POT at T = 25; encoder at least parity with PyTorch both ways; 8 vmapped seeds <= 0.5x 8 sequential;
+end to end <= 30 minutes."""
+
+
+def markdown(results: dict) -> str:
+    L = ["# Benchmarks", "", f"Generated by `make bench` on {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}.",
+         "Each ratio is measured side by side in the same run; times are medians (min..max) over repetitions.", "",
+         "Machine: " + ", ".join(f"{k} {v}" for k, v in results["machine"].items()), "", GOALS, ""]
+    fmt = lambda t: f"{t['median']:.3g} ({t['min']:.3g}..{t['max']:.3g})"
+    r = results.get("render")
+    if r:
+        L += ["## Renderer (84x84, peg-in-cup camera), ms per frame", "", "| batch | JAX | speedup vs MuJoCo |",
+              "|---|---|---|"]
+        for b, t in r["jax_ms_per_frame"].items():
+            L.append(f"| {b} | {fmt(t)} | {r.get('speedup_vs_mujoco', {}).get(b, float('nan')):.1f}x |")
+        L += ["", f"MuJoCo renderer: {fmt(r['mujoco_ms_per_frame']) if 'mujoco_ms_per_frame' in r else r.get('mujoco_skipped')} ms per frame.", ""]
+    e = results.get("env")
+    if e:
+        L += ["## Environment pipeline (physics substeps + render), ms per env-step", "",
+              "| batch | JAX (MJX + renderer) | speedup vs C loop |", "|---|---|---|"]
+        for b, t in e["jax_ms_per_env_step"].items():
+            L.append(f"| {b} | {fmt(t)} | {e.get('speedup_vs_c_loop', {}).get(b, float('nan')):.2f}x |")
+        L += ["", f"MuJoCo C (`mj_step` x {e['substeps']} + renderer, Python loop): "
+              f"{fmt(e['mujoco_c_ms_per_env_step']) if 'mujoco_c_ms_per_env_step' in e else e.get('mujoco_skipped')} ms per env-step.", ""]
+    o = results.get("ot")
+    if o:
+        L += [f"## OT rewards ({o['episodes']} episodes x {o['demos']} demos, D = {o['dim']}), ms per pair", "",
+              "| T | fish_jax.ot | POT | speedup |", "|---|---|---|---|"]
+        for t, row in o["by_T"].items():
+            pot_t = fmt(row["pot_ms_per_pair"]) if "pot_ms_per_pair" in row else "skipped"
+            L.append(f"| {t} | {fmt(row['jax_ms_per_pair'])} | {pot_t} | {row.get('speedup_vs_pot', float('nan')):.1f}x |")
+        L.append("")
+    c = results.get("encoder")
+    if c:
+        L += ["## Encoder (batch 64, 84x84x3)", "", "```", json.dumps(c, indent=1)[:3000], "```", ""]
+    s = results.get("seeds")
+    if s:
+        L += [f"## Seeds: online program, {s['frames_per_seed']} frames per seed ({s['note']})", "",
+              "| S | vmapped s | sequential s | ratio |", "|---|---|---|---|"]
+        for k, row in s["by_S"].items():
+            L.append(f"| {k} | {row['vmapped_s']['median']:.2f} | {row['sequential_s']['median']:.2f} | "
+                     f"{row['ratio_vmapped_over_sequential']:.2f} |")
+        L += ["", f"Compile (single seed): {s['compile_single_s']:.1f} s, not counted.", ""]
+    return "\n".join(L) + "\n"
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__)
+    p.add_argument("--quick", action="store_true", help="small sizes (for the test suite)")
+    p.add_argument("--only", default=None, help="comma list of: render,env,ot,encoder,seeds")
+    p.add_argument("--out", default=None, help="directory for the JSON and markdown (default: repo root)")
+    p.add_argument("--e2e", action="store_true", help="FISH end to end (5 seeds) instead of 1-5")
+    args = p.parse_args(argv)
+    root = os.path.join(os.path.dirname(__file__), "..")
+    out = args.out or root
+    os.makedirs(out, exist_ok=True)
+    if args.e2e:
+        from experiments.run import main as run_main
+        t0 = time.time()
+        res = run_main(["--out", os.path.join(out, "runs", "bench-e2e"), "--overwrite"])
+        res["wall_s"] = time.time() - t0
+        with open(os.path.join(out, "bench_e2e.json"), "w") as f:
+            json.dump(res, f, indent=2)
+        print(json.dumps(res["timing_s"], indent=1))
+        return res
+    names = ["render", "env", "ot", "encoder", "seeds"]
+    if args.only:
+        names = [n for n in args.only.split(",") if n]
+    fns = {"render": bench_render, "env": bench_env, "ot": bench_ot, "encoder": bench_encoder, "seeds": bench_seeds}
+    results = {"machine": machine_info(), "quick": args.quick}
+    for n in names:
+        t0 = time.time()
+        print(f"[bench] {n} ...", file=sys.stderr, flush=True)
+        results[n] = fns[n](args.quick)
+        results[n]["bench_wall_s"] = time.time() - t0
+    tag = "_quick" if args.quick else ""
+    with open(os.path.join(out, f"benchmarks{tag}.json"), "w") as f:
+        json.dump(results, f, indent=2)
+    with open(os.path.join(out, "BENCHMARKS.md" if not args.quick else "BENCHMARKS_quick.md"), "w") as f:
+        f.write(markdown(results))
+    print(markdown(results))
+    return results
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,108 @@
+"""Glue between envs/ and fish_jax/: adapters, demo and phase-1 caches, checkpoints."""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs import Env
+from envs.demos import collect_demos, load_demos, save_demos
+from fish_jax.train import Demos, EnvFns
+
+DEFAULT_CACHE = os.environ.get("FISH_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..", "cache"))
+
+
+def env_fns(env: Env) -> EnvFns:
+    return EnvFns(reset=env.reset, step=env.step, obs=lambda s: s.obs, success=lambda s: s.success,
+                  dense_reward=env.dense_reward, sample_placements=env.sample_placements,
+                  eval_placements=env.eval_placements, episode_length=env.episode_length,
+                  action_size=env.action_size, guide_mask=env.guide_mask)
+
+
+def get_demos(env: Env, path: str | None = None, cache_dir: str = DEFAULT_CACHE):
+    """Demos from `path` (validated) or the per-task cache (made on first use)."""
+    if path is not None:
+        return load_demos(path, env)
+    cached = os.path.join(cache_dir, env.name, f"demos_{env.image_size}px_fs{env.frame_stack}.npz")
+    if os.path.exists(cached):
+        return load_demos(cached, env)
+    demos = collect_demos(env)
+    save_demos(cached, demos)
+    return demos
+
+
+def as_train_demos(demos) -> Demos:
+    return Demos(pixels=jnp.asarray(demos.pixels), actions=jnp.asarray(demos.actions))
+
+
+def demos_digest(demos) -> str:
+    h = hashlib.sha1()
+    h.update(np.ascontiguousarray(demos.actions).tobytes())
+    h.update(np.ascontiguousarray(demos.pixels[:, ::5]).tobytes())
+    return h.hexdigest()[:10]
+
+
+# -- pytree <-> orbax checkpoints -----------------------------------------------------
+
+def _checkpointer():
+    import orbax.checkpoint as ocp
+    return ocp.StandardCheckpointer()
+
+
+def save_tree(path: str, tree, meta: dict | None = None) -> None:
+    """Save a pytree's leaves with orbax (atomically: written beside, then renamed)."""
+    path = os.path.abspath(path)
+    leaves = {f"leaf_{i:04d}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(tree))}
+    tmp = path + ".tmp"
+    if os.path.exists(tmp):
+        shutil.rmtree(tmp)
+    ck = _checkpointer()
+    ck.save(os.path.join(tmp, "state"), leaves)
+    ck.wait_until_finished()
+    with open(os.path.join(tmp, "meta.json"), "w") as f:
+        json.dump(meta or {}, f)
+    if os.path.exists(path):
+        shutil.rmtree(path)
+    os.rename(tmp, path)
+
+
+def load_tree(path: str, like, expect_meta: dict | None = None):
+    """Restore into the structure of `like`; CheckpointError (files untouched) if corrupt or mismatched."""
+    path = os.path.abspath(path)
+    try:
+        with open(os.path.join(path, "meta.json")) as f:
+            meta = json.load(f)
+        raw = _checkpointer().restore(os.path.join(path, "state"))
+    except Exception as e:
+        raise CheckpointError(f"checkpoint {path} is unreadable or corrupt ({type(e).__name__}: "
+                         f"{str(e).splitlines()[0][:200] if str(e) else ''})") from None
+    for k, v in (expect_meta or {}).items():
+        if meta.get(k) != v:
+            raise CheckpointError(f"checkpoint {path} does not match this run: {k} is {meta.get(k)!r}, expected {v!r}")
+    ref, treedef = jax.tree.flatten(like)
+    if len(raw) != len(ref):
+        raise CheckpointError(f"checkpoint {path} has {len(raw)} arrays, this run expects {len(ref)}")
+    leaves = []
+    for i, r in enumerate(ref):
+        x = np.asarray(raw[f"leaf_{i:04d}"])
+        if x.shape != tuple(np.shape(r)):
+            raise CheckpointError(f"checkpoint {path}: array {i} has shape {x.shape}, this run expects {np.shape(r)}")
+        leaves.append(jnp.asarray(x, dtype=jnp.asarray(r).dtype))
+    return jax.tree.unflatten(treedef, leaves), meta
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used for this run (corrupt, or from another config)."""
+
+
+def bootstrap_ci(values, n_boot: int = 10000, seed: int = 0):
+    """Mean and percentile-bootstrap 95% CI of per-seed values."""
+    v = np.asarray(values, float)
+    rng = np.random.default_rng(seed)
+    means = v[rng.integers(0, len(v), (n_boot, len(v)))].mean(1)
+    return float(v.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))

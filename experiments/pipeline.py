@@ -1,0 +1,208 @@
+"""One experiment: phase 1 (cached), reward check, online rounds with checkpoints, evaluation, outputs."""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import os
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments import common, plots
+from experiments.reward_check import make_reward_check, plot as plot_reward_check, summarize
+from fish_jax.ddpg import DDPGConfig
+from fish_jax.train import TrainConfig, make_train
+
+BC_STEPS = {"peg_in_cup": 1000}
+DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
+
+
+def _progress(msg):
+    import sys
+    sys.stderr.write("\r" + msg[:150].ljust(150))
+    sys.stderr.flush()
+
+
+def build_config(args, env) -> TrainConfig:
+    method = "fish" if args.method == "reward-check" else args.method
+    return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward, frames=args.frames,
+                       parallel_envs=args.parallel_envs, eval_every=args.eval_every,
+                       bc_steps=args.bc_steps or BC_STEPS.get(env.name, 1000), bc_batch=args.bc_batch,
+                       ddpg=DDPG_DEFAULTS)
+
+
+def config_record(args, cfg: TrainConfig, demos) -> dict:
+    rec = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "ddpg"}
+    rec["ddpg"] = dataclasses.asdict(cfg.ddpg)
+    rec.update(task=args.task, method=args.method, seeds=args.seed_list, demos=common.demos_digest(demos),
+               rounds=cfg.rounds)
+    return json.loads(json.dumps(rec, default=float))
+
+
+def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
+    """BC params per seed, from the cache where present (keyed by task, seed, recipe, demos)."""
+    digest = common.demos_digest(demos)
+    paths = [os.path.join(cache_dir, env.name, f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_{digest}")
+             for s in seeds]
+    missing = [i for i, p in enumerate(paths) if not os.path.exists(p)]
+    like = jax.eval_shape(program.pretrain, k_bc[0])
+    if missing:
+        t0 = time.time()
+        _progress(f"phase 1: BC pretraining {len(missing)} seed(s), {cfg.bc_steps} steps ...")
+        params, losses = jax.jit(jax.vmap(program.pretrain))(k_bc[np.array(missing)])
+        jax.block_until_ready(params)
+        for j, i in enumerate(missing):
+            common.save_tree(paths[i], jax.tree.map(lambda x: x[j], (params, losses)),
+                             {"seed": seeds[i], "bc_steps": cfg.bc_steps})
+        _progress(f"phase 1: done in {time.time() - t0:.0f} s, final BC loss "
+                  f"{np.asarray(losses)[:, -50:].mean():.5f}\n")
+    loaded = [common.load_tree(p, like)[0] for p in paths]
+    return jax.tree.map(lambda *x: jnp.stack(x), *loaded), time.time()
+
+
+def reward_check(args, env, demos, cfg, bc_params, keys, out):
+    """The OT-reward check for every seed's encoder; saved as reward_check.json/png in `out`."""
+    t0 = time.time()
+    check = jax.jit(jax.vmap(make_reward_check(env, demos.pixels, demos.actions, knn_k=cfg.knn_k)))
+    rc = check(bc_params, jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys))
+    rc = jax.tree.map(np.asarray, rc)
+    per_seed = [summarize(jax.tree.map(lambda x: x[i], rc)) for i in range(len(keys))]
+    summary = {"per_seed": per_seed,
+               "pairwise_accuracy_mean": float(np.mean([s["pairwise_accuracy"] for s in per_seed])),
+               "spearman_mean": float(np.mean([s["spearman_return_vs_neg_distance"] for s in per_seed]))}
+    with open(os.path.join(out, "reward_check.json"), "w") as f:
+        json.dump(summary, f, indent=2)
+    if not args.no_media:
+        plot_reward_check(jax.tree.map(lambda x: x[0], rc), os.path.join(out, "reward_check.png"))
+    _progress(f"reward check: pairwise accuracy {summary['pairwise_accuracy_mean']:.3f}, "
+              f"Spearman {summary['spearman_mean']:.3f}\n")
+    return {**summary, "seconds": time.time() - t0}
+
+
+def run_experiment(args, env, demos, eval_placements):
+    t_start = time.time()
+    timing = {}
+    cfg = build_config(args, env)
+    fns = common.env_fns(env)
+    program = make_train(fns, common.as_train_demos(demos), cfg)
+    cfg = cfg.for_env(fns)
+    seeds = args.seed_list
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    k_bc, k_rl = jax.vmap(jax.random.split, out_axes=1)(keys)
+    out = args.out
+    os.makedirs(out, exist_ok=True)
+    record = config_record(args, cfg, demos)
+    cfg_path = os.path.join(out, "config.json")
+    if args.resume and os.path.exists(cfg_path):
+        with open(cfg_path) as f:
+            old = json.load(f)
+        diff = {k for k in set(old) | set(record) if old.get(k) != record.get(k)}
+        if diff:
+            raise common.CheckpointError(f"--resume: {out} was made with a different config ({sorted(diff)})")
+    with open(cfg_path, "w") as f:
+        json.dump(record, f, indent=2)
+    cache_dir = args.cache_dir or common.DEFAULT_CACHE
+
+    t0 = time.time()
+    bc_params, _ = phase1(program, cfg, env, demos, seeds, k_bc, cache_dir)
+    timing["phase1_bc"] = time.time() - t0
+
+    rc_summary = {"pairwise_accuracy_mean": None, "spearman_mean": None}
+    if args.method in ("fish", "reward-check"):
+        rc_summary = reward_check(args, env, demos, cfg, bc_params, keys, out)
+        timing["reward_check"] = rc_summary.pop("seconds")
+    if args.method == "reward-check":
+        return rc_summary
+
+    init = jax.jit(jax.vmap(program.init))
+    carry, ctx = init(k_rl, bc_params)
+    ckpt_dir = os.path.join(out, "checkpoints")
+    meta = {"config": json.dumps(record, sort_keys=True)}
+    history = []
+    done_rounds = 0
+    latest = os.path.join(ckpt_dir, "latest")
+    if args.resume and os.path.exists(latest):
+        carry, m = common.load_tree(latest, carry, meta)
+        done_rounds = int(json.loads(m["round"]))
+        with open(os.path.join(out, "history.json")) as f:
+            history = json.load(f)[:done_rounds]
+    elif not os.path.exists(os.path.join(ckpt_dir, "phase1")):
+        common.save_tree(os.path.join(ckpt_dir, "phase1"), bc_params, meta)
+
+    t0 = time.time()
+    compile_time = 0.0
+    rounds_fns = {}
+    while done_rounds < cfg.rounds:
+        n = min(args.chunk, cfg.rounds - done_rounds)
+        if n not in rounds_fns:
+            tc = time.time()
+            rounds_fns[n] = jax.jit(jax.vmap(lambda c, x, n=n: program.rounds(c, x, n))).lower(carry, ctx).compile()
+            compile_time += time.time() - tc
+        carry, metrics = rounds_fns[n](carry, ctx)
+        metrics = jax.tree.map(np.asarray, metrics)
+        bad = np.argwhere(metrics["nonfinite"])
+        if len(bad):
+            s, r = bad[0]
+            raise FloatingPointError(f"non-finite values in training: seed {seeds[s]}, round {done_rounds + r} "
+                                     f"(frames {metrics['frames'][s, r]})")
+        for r in range(n):
+            history.append({k: metrics[k][:, r].tolist() for k in metrics})
+        done_rounds += n
+        common.save_tree(latest, carry, {**meta, "round": json.dumps(done_rounds)})
+        with open(os.path.join(out, "history.json"), "w") as f:
+            json.dump(history, f)
+        h = history[-1]
+        ev = np.nanmean(h["eval_success"]) if not np.all(np.isnan(h["eval_success"])) else float("nan")
+        _progress(f"frames {int(h['frames'][0])}/{cfg.rounds * cfg.episode_frames}  "
+                  f"OT return {np.mean(h['ot_return']):.3f}  offset {np.mean(h['mean_abs_offset']):.3f}  "
+                  f"eval success {ev:.2f}  [{time.time() - t0:.0f} s]")
+    timing["online"] = time.time() - t0 - compile_time
+    timing["online_compile"] = compile_time
+    if cfg.rounds:
+        common.save_tree(os.path.join(ckpt_dir, "final"), carry, {**meta, "round": json.dumps(done_rounds)})
+        print(file=__import__("sys").stderr)
+
+    # Final deterministic evaluation, all placements in parallel, every seed.
+    t0 = time.time()
+    placements = env.eval_placements if eval_placements is None else eval_placements
+    actor = carry.agent.actor if cfg.method == "fish" else None
+    evaluate = jax.jit(jax.vmap(lambda c, a: program.evaluate(c, a, jnp.asarray(placements), True),
+                                in_axes=(0, 0 if actor is not None else None)))
+    ev = jax.tree.map(np.asarray, evaluate(ctx, actor))
+    timing["final_eval"] = time.time() - t0
+    timing["total"] = time.time() - t_start
+    per_seed = ev["success"].mean(1)
+    mean, lo, hi = common.bootstrap_ci(per_seed)
+    results = {"task": args.task, "method": args.method, "reward": args.reward, "seeds": seeds,
+               "eval_placements": "fixed" if eval_placements is None else os.path.abspath(args.eval_placements),
+               "n_placements": int(len(placements)),
+               "success_per_seed": per_seed.tolist(), "success_mean": mean, "success_ci95": [lo, hi],
+               "success_per_placement": ev["success"].mean(0).tolist(),
+               "reward_check": {k: rc_summary[k] for k in ("pairwise_accuracy_mean", "spearman_mean")},
+               "timing_s": timing}
+    name = "metrics" if eval_placements is None else "metrics_" + os.path.splitext(os.path.basename(args.eval_placements))[0]
+    with open(os.path.join(out, name + ".json"), "w") as f:
+        json.dump(results, f, indent=2)
+    with open(os.path.join(out, name + ".csv"), "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["seed", "success"] + [f"placement_{i}" for i in range(len(placements))])
+        for i, s in enumerate(seeds):
+            w.writerow([s, per_seed[i]] + ev["success"][i].tolist())
+        w.writerow(["mean", mean] + ev["success"].mean(0).tolist())
+        w.writerow(["ci95", f"{lo:.3f}..{hi:.3f}"])
+    if history:
+        with open(os.path.join(out, "history.csv"), "w", newline="") as f:
+            w = csv.writer(f)
+            keys_ = [k for k in history[0] if k != "eval_success_per_placement"]
+            w.writerow(["round", "seed"] + keys_)
+            for r, h in enumerate(history):
+                for i, s in enumerate(seeds):
+                    w.writerow([r, s] + [h[k][i] for k in keys_])
+    if not args.no_media:
+        plots.write_all(out, history, placements, ev, env, name)
+    print(f"{args.method} on {args.task}: success {mean:.2f} (95% CI {lo:.2f}..{hi:.2f}) over "
+          f"{len(seeds)} seeds x {len(placements)} placements; outputs in {out}")
+    return results

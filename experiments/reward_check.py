@@ -1,0 +1,104 @@
+"""Does the OT reward rank successful rollouts above failed ones?  (The paper's OT-reward figure.)
+
+On the same placements: the expert's rollout, the base policy's, and base rollouts
+perturbed by constant offsets inside the guide mask.  Pairwise accuracy = how often a
+successful rollout's OT return beats a failed one's on the same placement; Spearman
+rank correlation of the OT return with minus the final distance to the goal.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs import Env
+from fish_jax import base as base_lib
+from fish_jax.bc import BCPolicy
+from fish_jax.ot import ot_rewards
+
+
+def _spearman(a, b):
+    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def make_reward_check(env: Env, demo_pixels, demo_actions, *, n_placements: int = 8, n_perturbed: int = 6,
+                      knn_k: int = 5, offset_scale: float = 0.2, feature_dim: int = 512):
+    """Returns check(bc_params, rng) -> dict of arrays (one jitted program; vmappable over params)."""
+    model = BCPolicy(action_dim=env.action_size, feature_dim=feature_dim)
+    mask = jnp.asarray(env.guide_mask)
+    demo_pixels, demo_actions = jnp.asarray(demo_pixels), jnp.asarray(demo_actions)
+    T = env.episode_length
+
+    def check(bc_params, rng):
+        enc = lambda px: model.apply(bc_params, px, method=BCPolicy.encode)
+        demo_feats = jax.vmap(enc)(demo_pixels)
+        keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
+        kp, ko = jax.random.split(rng)
+        placements = env.sample_placements(kp, n_placements)
+        offsets = jax.random.uniform(ko, (n_placements, n_perturbed, env.action_size), minval=-1, maxval=1)
+        offsets = offsets * mask * offset_scale * jnp.linspace(0.3, 1.0, n_perturbed)[None, :, None]
+
+        def run(placement, kind, offset):
+            def policy(s):
+                a_b = base_lib.knn_lwr(enc(s.obs[None])[0], keys, values, knn_k)
+                return jnp.where(kind == 0, env.expert_action(s), jnp.clip(a_b + offset, -1, 1))
+
+            states, _ = env.rollout(policy, placement)
+            feats = enc(states.obs)
+            r, _ = ot_rewards(feats, demo_feats)
+            return r[1:].sum(), states.success[-1], -env.dense_reward(jax.tree.map(lambda x: x[-1], states)), states.obs
+
+        kinds = jnp.concatenate([jnp.zeros(1), jnp.ones(1 + n_perturbed)]).astype(jnp.int32)
+
+        def per_placement(p, offs):
+            offs = jnp.concatenate([jnp.zeros((2, env.action_size)), offs])
+            return jax.vmap(run, in_axes=(None, 0, 0))(p, kinds, offs)
+
+        ret, succ, dist, obs = jax.vmap(per_placement)(placements, offsets)
+        return {"ot_return": ret, "success": succ, "final_distance": dist, "frames": obs[:, :, ::4]}
+
+    return check
+
+
+def summarize(result) -> dict:
+    """Pairwise accuracy and rank correlation from one check's arrays (NumPy)."""
+    ret, succ, dist = (np.asarray(result[k]) for k in ("ot_return", "success", "final_distance"))
+    wins, pairs = 0.0, 0
+    for i in range(ret.shape[0]):
+        s, f = ret[i][succ[i]], ret[i][~succ[i]]
+        if len(s) and len(f):
+            wins += float((s[:, None] > f[None, :]).sum() + 0.5 * (s[:, None] == f[None, :]).sum())
+            pairs += len(s) * len(f)
+    return {"pairwise_accuracy": wins / pairs if pairs else float("nan"), "pairs": pairs,
+            "spearman_return_vs_neg_distance": _spearman(ret.ravel(), -dist.ravel()),
+            "success_rate_of_rollouts": float(succ.mean())}
+
+
+def plot(result, path: str, placement: int = 0) -> None:
+    """Rollouts of one placement sorted by OT return, a few frames each, coloured by return."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ret = np.asarray(result["ot_return"][placement])
+    succ = np.asarray(result["success"][placement])
+    frames = np.asarray(result["frames"][placement])  # [K, F, H, W, C]
+    order = np.argsort(-ret)
+    k, f = frames.shape[:2]
+    fig, axes = plt.subplots(k, f, figsize=(1.3 * f, 1.3 * k), squeeze=False)
+    cmap = plt.get_cmap("viridis")
+    lo, hi = ret.min(), ret.max() + 1e-9
+    for row, i in enumerate(order):
+        for col in range(f):
+            ax = axes[row, col]
+            ax.imshow(frames[i, col, ..., -3:])
+            ax.set_xticks([]), ax.set_yticks([])
+            for sp in ax.spines.values():
+                sp.set_color(cmap((ret[i] - lo) / (hi - lo)))
+                sp.set_linewidth(3)
+        axes[row, 0].set_ylabel(f"{ret[i]:.2f}\n{'success' if succ[i] else 'fail'}", fontsize=7)
+    fig.suptitle("rollouts sorted by OT return (row label: return, outcome)", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

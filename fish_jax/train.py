@@ -1,0 +1,245 @@
+"""FISH as one program: `make_train(env_fns, demos, config) -> train(rng)`.
+
+Phase 1 pretrains encoder + BC head on the demos and encodes the demo frames once.
+Phase 2 runs rounds: P placements rolled out in parallel for one episode (base action
++ residual offset + exploration noise), each frame encoded once by the frozen encoder,
+OT rewards per episode against the demo features (or the privileged dense reward),
+whole episodes into the replay, then the updates that keep one update per
+`frames_per_update` frames after the seed frames.  Deterministic evaluation on the
+fixed placements, all in parallel, every `eval_every` rounds.
+
+fish_jax never imports envs: the environment comes in as `EnvFns`, pure functions.
+For progress reports and checkpoints the same program is exposed in pieces:
+`program.init(rng, bc_params)` and `program.rounds(carry, n)` (a scan over n rounds);
+`train(rng)` is init followed by all rounds.
+"""
+from __future__ import annotations
+
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+from flax import struct
+
+from fish_jax import base as base_lib
+from fish_jax import ddpg
+from fish_jax.bc import BCPolicy, pretrain_bc
+from fish_jax.ot import auto_reward_scale, ot_rewards
+from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
+
+METHODS = ("fish", "openloop", "vinn", "bc")
+
+
+class EnvFns(NamedTuple):
+    """What FISH needs from an environment, as pure functions and static facts."""
+    reset: Callable  # (rng, placement) -> state
+    step: Callable  # (state, action) -> state
+    obs: Callable  # state -> uint8 pixels [H, W, C]
+    success: Callable  # state -> bool
+    dense_reward: Callable  # state -> float (privileged; oracle reward and diagnostics)
+    sample_placements: Callable  # (rng, n) -> [n, P]
+    eval_placements: Any  # [E, P]
+    episode_length: int
+    action_size: int
+    guide_mask: Any  # [A]
+
+
+class Demos(NamedTuple):
+    pixels: jax.Array  # uint8 [N, T+1, H, W, C]
+    actions: jax.Array  # [N, T, A]
+
+
+@struct.dataclass
+class TrainConfig:
+    method: str = struct.field(pytree_node=False, default="fish")
+    base: str = struct.field(pytree_node=False, default="vinn")  # FISH's base: vinn | openloop | bc
+    reward: str = struct.field(pytree_node=False, default="ot")  # ot | oracle
+    frames: int = struct.field(pytree_node=False, default=2000)
+    parallel_envs: int = struct.field(pytree_node=False, default=10)
+    seed_frames: int = struct.field(pytree_node=False, default=260)
+    frames_per_update: int = struct.field(pytree_node=False, default=2)
+    eval_every: int = struct.field(pytree_node=False, default=1)  # rounds
+    bc_steps: int = struct.field(pytree_node=False, default=1000)
+    bc_batch: int = struct.field(pytree_node=False, default=64)
+    knn_k: int = struct.field(pytree_node=False, default=5)
+    feature_dim: int = struct.field(pytree_node=False, default=512)
+    bc_lr: float = 1e-4
+    reward_scale_target: float = 10.0
+    ddpg: ddpg.DDPGConfig = ddpg.DDPGConfig()
+
+    @property
+    def rounds(self) -> int:
+        return -(-self.frames // self.episode_frames) if self.method == "fish" else 0
+
+    @property
+    def episode_frames(self) -> int:
+        return self._episode_length * self.parallel_envs
+
+    _episode_length: int = struct.field(pytree_node=False, default=20)
+
+    def for_env(self, env_fns: EnvFns) -> "TrainConfig":
+        return self.replace(_episode_length=int(env_fns.episode_length))
+
+
+class Carry(NamedTuple):
+    rng: jax.Array
+    agent: ddpg.AgentState
+    replay: Replay
+    reward_scale: jax.Array
+    frames: jax.Array
+    updates: jax.Array
+    round: jax.Array
+
+
+class Program(NamedTuple):
+    pretrain: Callable  # rng -> (bc_params, bc_losses)
+    init: Callable  # (rng, bc_params) -> (carry, context)
+    rounds: Callable  # (carry, context, n) -> (carry, metrics stacked over n rounds)
+    evaluate: Callable  # (context, actor_params | None, placements, with_frames=False) -> dict
+    train: Callable  # rng -> (final carry, metrics)
+
+
+def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
+    if config.method not in METHODS:
+        raise ValueError(f"unknown method {config.method!r}; valid: {', '.join(METHODS)}")
+    if config.reward not in ("ot", "oracle"):
+        raise ValueError(f"unknown reward {config.reward!r}; valid: ot, oracle")
+    config = config.for_env(env_fns)
+    T, A, P = int(env_fns.episode_length), int(env_fns.action_size), config.parallel_envs
+    mask = jnp.asarray(env_fns.guide_mask, jnp.float32)
+    eval_placements = jnp.asarray(env_fns.eval_placements, jnp.float32)
+    demo_pixels, demo_actions = jnp.asarray(demos.pixels), jnp.asarray(demos.actions, jnp.float32)
+    model = BCPolicy(action_dim=A, feature_dim=config.feature_dim)
+    dcfg = config.ddpg
+    base_kind = {"fish": config.base, "openloop": "openloop", "vinn": "vinn", "bc": "bc"}[config.method]
+    updates_per_round = config.episode_frames // config.frames_per_update
+    capacity = max(config.rounds, 1) * P
+
+    def pretrain(rng):
+        return pretrain_bc(rng, model, demo_pixels, demo_actions, steps=config.bc_steps,
+                           batch_size=config.bc_batch, lr=config.bc_lr)
+
+    def encode(bc_params, pixels):
+        lead = pixels.shape[:-3]
+        z = model.apply(bc_params, pixels.reshape((-1,) + pixels.shape[-3:]), method=BCPolicy.encode)
+        return z.reshape(lead + (z.shape[-1],))
+
+    def make_context(bc_params):
+        demo_feats = encode(bc_params, demo_pixels)  # [N, T+1, D]
+        keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
+        return {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
+
+    def base_action(ctx, z, t, demo_idx):
+        if base_kind == "vinn":
+            return base_lib.knn_lwr(z, ctx["keys"], ctx["values"], config.knn_k)
+        if base_kind == "openloop":
+            return base_lib.openloop_action(demo_actions[demo_idx], t)
+        return model.apply(ctx["bc"], z, method=BCPolicy.act_from_features)
+
+    def rollout(ctx, actor_params, placements, rng, with_frames=False):
+        """P episodes in parallel -> dict of z [P,T+1,D], a_b [P,T+1,A], a_r [P,T,A], ..."""
+        n = placements.shape[0]
+        states = jax.vmap(env_fns.reset, in_axes=(None, 0))(jax.random.PRNGKey(0), placements)
+        z0 = encode(ctx["bc"], jax.vmap(env_fns.obs)(states))
+        demo_idx = jax.vmap(lambda z: base_lib.nearest_demo(z, ctx["demo_feats"]))(z0)
+        bases = jax.vmap(base_action, in_axes=(None, 0, None, 0))
+
+        def step(carry, t):
+            states, z, key = carry
+            key, k = jax.random.split(key)
+            a_b = bases(ctx, z, t, demo_idx)
+            if actor_params is None:
+                a_r, a = jnp.zeros_like(a_b), a_b
+            else:
+                a_r, a = ddpg.act(dcfg, actor_params, z, a_b, mask, None if rng is None else k)
+            states = jax.vmap(env_fns.step)(states, a)
+            z_next = encode(ctx["bc"], jax.vmap(env_fns.obs)(states))
+            dense = jax.vmap(env_fns.dense_reward)(states)
+            return (states, z_next, key), (z, a_b, a_r, dense, jax.vmap(env_fns.obs)(states) if with_frames else None)
+
+        key = jax.random.PRNGKey(0) if rng is None else rng
+        obs0 = jax.vmap(env_fns.obs)(states) if with_frames else None
+        (states, z_last, _), (zs, a_bs, a_rs, dense, obs) = jax.lax.scan(step, (states, z0, key), jnp.arange(T))
+        a_b_last = bases(ctx, z_last, jnp.asarray(T), demo_idx)
+        tr = lambda x: jnp.swapaxes(x, 0, 1)
+        frames = jnp.concatenate([obs0[:, None], tr(obs)], 1) if with_frames else None
+        return {"z": jnp.concatenate([tr(zs), z_last[:, None]], 1),
+                "a_b": jnp.concatenate([tr(a_bs), a_b_last[:, None]], 1),
+                "a_r": tr(a_rs), "dense": tr(dense),
+                "success": jax.vmap(env_fns.success)(states).astype(jnp.float32),
+                **({"frames": frames} if with_frames else {})}
+
+    def episode_rewards(ctx, ep):
+        if config.reward == "oracle":
+            return ep["dense"]
+        frame_rewards, _ = jax.vmap(lambda z: ot_rewards(z, ctx["demo_feats"]))(ep["z"])
+        return frame_rewards[:, 1:]  # the action at o_t is credited with o_{t+1}'s reward
+
+    def evaluate(ctx, actor_params, placements, with_frames=False):
+        ep = rollout(ctx, actor_params, placements, None, with_frames)
+        out = {"success": ep["success"], "final_dense": ep["dense"][:, -1],
+               "mean_abs_offset": jnp.mean(jnp.abs(ep["a_r"]) * mask)}
+        return {**out, "frames": ep["frames"]} if with_frames else out
+
+    def init(rng, bc_params):
+        k_agent, k_run = jax.random.split(rng)
+        ctx = make_context(bc_params)
+        agent = ddpg.agent_init(k_agent, dcfg, config.feature_dim, A)
+        carry = Carry(k_run, agent, replay_init(capacity, T, config.feature_dim, A),
+                      jnp.zeros(()), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
+                      jnp.zeros((), jnp.int32))
+        return carry, ctx
+
+    def one_round(ctx, c: Carry):
+        rng, k_place, k_roll, k_upd = jax.random.split(c.rng, 4)
+        placements = env_fns.sample_placements(k_place, P)
+        ep = rollout(ctx, c.agent.actor, placements, k_roll)
+        rewards = episode_rewards(ctx, ep)
+        returns = rewards.sum(-1)
+        scale = jnp.where(c.round == 0, auto_reward_scale(returns, config.reward_scale_target), c.reward_scale)
+        replay = replay_add(c.replay, ep["z"], ep["a_b"], ep["a_r"], rewards)
+        frames = c.frames + P * T
+        allowed = jnp.clip((frames - config.seed_frames) // config.frames_per_update - c.updates,
+                           0, updates_per_round)
+
+        def upd(agent, xs):
+            i, key = xs
+            ka, kb = jax.random.split(key)
+
+            def do(a):
+                batch = replay_sample(replay, ka, dcfg.batch_size, dcfg.n_step, dcfg.gamma, scale)
+                a2, m = ddpg.update(dcfg, a, batch, mask, kb)
+                return a2, m["critic_loss"]
+
+            return jax.lax.cond(i < allowed, do, lambda a: (a, jnp.nan), agent)
+
+        agent, losses = jax.lax.scan(upd, c.agent, (jnp.arange(updates_per_round),
+                                                    jax.random.split(k_upd, updates_per_round)))
+        do_eval = (c.round + 1) % config.eval_every == 0
+        ev = jax.lax.cond(do_eval, lambda: evaluate(ctx, agent.actor, eval_placements),
+                          lambda: jax.tree.map(lambda x: jnp.full_like(x, jnp.nan),
+                                               jax.eval_shape(evaluate, ctx, agent.actor, eval_placements)))
+        metrics = {"frames": frames, "updates": c.updates + allowed, "ot_return": returns.mean(),
+                   "reward_scale": scale, "train_success": ep["success"].mean(),
+                   "train_final_dense": ep["dense"][:, -1].mean(),
+                   "mean_abs_offset": jnp.sum(jnp.abs(ep["a_r"]) * mask) / (P * T * jnp.maximum(mask.sum(), 1)),
+                   "critic_loss": jnp.nanmean(losses),
+                   "eval_success": jnp.mean(ev["success"]), "eval_success_per_placement": ev["success"],
+                   "eval_offset": ev["mean_abs_offset"],
+                   "nonfinite": ~(jnp.isfinite(returns).all()
+                                  & jax.tree.reduce(lambda a, b: a & jnp.isfinite(b).all(),
+                                                    agent.actor, jnp.asarray(True)))}
+        return Carry(rng, agent, replay, scale, frames, c.updates + allowed, c.round + 1), metrics
+
+    def rounds(carry, ctx, n: int):
+        return jax.lax.scan(lambda c, _: one_round(ctx, c), carry, None, length=n)
+
+    def train(rng):
+        k_bc, k_rl = jax.random.split(rng)
+        bc_params, bc_losses = pretrain(k_bc)
+        carry, ctx = init(k_rl, bc_params)
+        base_eval = evaluate(ctx, None, eval_placements)
+        carry, metrics = rounds(carry, ctx, config.rounds)
+        return carry, {"bc_losses": bc_losses, "base_eval_success": base_eval["success"], "rounds": metrics}
+
+    return Program(pretrain, init, rounds, evaluate, train)
