@@ -92,7 +92,7 @@ def load_tree(path: str, like, expect_meta: dict | None = None):
         x = np.asarray(raw[f"leaf_{i:04d}"])
         if x.shape != tuple(np.shape(r)):
             raise CheckpointError(f"checkpoint {path}: array {i} has shape {x.shape}, this run expects {np.shape(r)}")
-        leaves.append(jnp.asarray(x, dtype=jnp.asarray(r).dtype))
+        leaves.append(jnp.asarray(x, dtype=r.dtype))
     return jax.tree.unflatten(treedef, leaves), meta
 
 

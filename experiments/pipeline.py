@@ -31,7 +31,8 @@ def build_config(args, env) -> TrainConfig:
     return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward, frames=args.frames,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every,
                        bc_steps=args.bc_steps or BC_STEPS.get(env.name, 1000), bc_batch=args.bc_batch,
-                       ddpg=DDPG_DEFAULTS)
+                       seed_frames=args.seed_frames,
+                       ddpg=DDPG_DEFAULTS.replace(hidden=args.ddpg_hidden, batch_size=args.ddpg_batch))
 
 
 def config_record(args, cfg: TrainConfig, demos) -> dict:
@@ -59,7 +60,7 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
                              {"seed": seeds[i], "bc_steps": cfg.bc_steps})
         _progress(f"phase 1: done in {time.time() - t0:.0f} s, final BC loss "
                   f"{np.asarray(losses)[:, -50:].mean():.5f}\n")
-    loaded = [common.load_tree(p, like)[0] for p in paths]
+    loaded = [common.load_tree(p, like)[0][0] for p in paths]  # (params, losses) -> params
     return jax.tree.map(lambda *x: jnp.stack(x), *loaded), time.time()
 
 

@@ -31,6 +31,9 @@ def parse_args(argv=None):
     p.add_argument("--reward", default="ot", choices=("ot", "oracle"), help="OT reward or privileged dense reward")
     p.add_argument("--bc-steps", type=int, default=None, help="BC pretraining steps (default: per task)")
     p.add_argument("--bc-batch", type=int, default=64)
+    p.add_argument("--seed-frames", type=int, default=260, help="online frames before the first update")
+    p.add_argument("--ddpg-hidden", type=int, default=1024, help="actor/critic hidden width")
+    p.add_argument("--ddpg-batch", type=int, default=256, help="DDPG batch size")
     p.add_argument("--chunk", type=int, default=2, help="rounds per compiled chunk (progress + checkpoint)")
     p.add_argument("--out", default=None, help="output directory (default runs/<task>-<method>)")
     p.add_argument("--cache-dir", default=None, help="phase-1 cache (default ./cache)")
@@ -53,7 +56,7 @@ def parse_args(argv=None):
         p.error("--seeds must name at least one seed, without repeats")
     if args.resume and args.overwrite:
         p.error("--resume and --overwrite exclude each other")
-    for name in ("frames", "parallel_envs", "eval_every", "chunk", "bc_batch"):
+    for name in ("frames", "parallel_envs", "eval_every", "chunk", "bc_batch", "ddpg_hidden", "ddpg_batch"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     args.out = args.out or os.path.join("runs", f"{args.task}-{args.method}")

@@ -1,0 +1,170 @@
+"""FISH / DrQ-v2 image encoder (flax.linen) with a CPU-fast convolution path.
+
+Architecture (both implementations, identical parameter pytree):
+    obs uint8 [..., 84, 84, C] -> obs/255 - 0.5
+    Conv(C->32, 3x3, stride 2, VALID) -> ReLU -> 3 x [Conv(32->32, 3x3, VALID) -> ReLU]
+    -> flatten (h, w, c order; 32*35*35 = 39200) -> Dense(512) -> LayerNorm -> tanh
+
+Why ``impl="fast"`` is fast on CPU (measured on 2 cores, batch 64):
+  * XLA:CPU convolutions (and any formulation that materialises 10-100 MB
+    intermediates such as im2col) are bound by memory bandwidth (~5-10 GB/s on
+    this machine), not FLOPs.  The fast path therefore runs the conv stack over
+    the batch in small chunks (``lax.map``) so each chunk's activations stay
+    in L2 cache.  Chunked ``lax.conv`` has a catastrophically slow backward
+    pass (its weight-gradient conv is a bad case), so it is not used here.
+  * Every conv is written as ONE well-shaped matmul plus one fused
+    shifted-sum: activations are kept as a flat ``[rows, C]`` matrix with a
+    fixed row width of 42 pixels ("full width": columns that become invalid
+    are carried as garbage and cropped once at the end), so tap (di, dj) is a
+    contiguous row offset ``di*42 + dj``.  ``Y = X @ W[C, 9*O]`` and then
+    ``out[p] = sum_k Y[p + off_k, k*O:(k+1)*O]`` (XLA fuses the 9 slices+adds
+    into a single loop).  Autodiff of this is again large-K matmuls.
+  * The stride-2 first layer becomes a stride-1 2x2 conv after
+    space-to-depth (84x84xC -> 42x42x4C), which gives the uniform 42-wide
+    flat layout for all four layers.
+All math is float32; outputs match ``impl="conv"`` to ~1e-5.
+"""
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import flax.linen as nn
+from jax import lax
+
+__all__ = ["Encoder", "random_shift"]
+
+
+class _ConvParams(nn.Module):
+    """Holds a conv's kernel/bias with exactly nn.Conv's names, shapes and init."""
+    features: int
+    in_features: int
+    kernel_size: tuple = (3, 3)
+
+    @nn.compact
+    def __call__(self):
+        k = self.param("kernel", nn.initializers.lecun_normal(),
+                       (*self.kernel_size, self.in_features, self.features), jnp.float32)
+        b = self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
+        return k, b
+
+
+def _space_to_depth(x):
+    """[b, H, W, C] -> [b, H/2, W/2, 4C], channel order (pi, pj, c)."""
+    b, h, w, c = x.shape
+    x = x.reshape(b, h // 2, 2, w // 2, 2, c).transpose(0, 1, 3, 2, 4, 5)
+    return x.reshape(b, h // 2, w // 2, 4 * c)
+
+
+def _stride2_kernel_to_s2d(w):
+    """3x3 stride-2 kernel [3,3,C,O] -> equivalent 2x2 stride-1 kernel [2,2,4C,O] on s2d input."""
+    c, o = w.shape[2:]
+    w = jnp.pad(w, ((0, 1), (0, 1), (0, 0), (0, 0)))          # 4x4, index 2a+p
+    w = w.reshape(2, 2, 2, 2, c, o).transpose(0, 2, 1, 3, 4, 5)  # (ai, aj, pi, pj, c, o)
+    return w.reshape(2, 2, 4 * c, o)
+
+
+def _flat_conv(x, w, b, row_width):
+    """VALID stride-1 conv on a flat [rows, C] activation with fixed row width.
+
+    One matmul to all taps' outputs, then a fused sum of row-shifted slices.
+    Output has ``rows - (kh-1)*row_width - (kw-1)`` rows (same flat layout).
+    """
+    kh, kw, c, o = w.shape
+    n = x.shape[0]
+    length = n - (kh - 1) * row_width - (kw - 1)
+    y = x @ jnp.transpose(w, (2, 0, 1, 3)).reshape(c, kh * kw * o)
+    out = None
+    for di in range(kh):
+        for dj in range(kw):
+            k = di * kw + dj
+            s = di * row_width + dj
+            t = y[s:s + length, k * o:(k + 1) * o]
+            out = t if out is None else out + t
+    return jax.nn.relu(out + b)
+
+
+def _fast_conv_stack(x, convs):
+    """x float [b, 84, 84, C] -> [b, 35*35*32] via the flat full-width formulation."""
+    bsz = x.shape[0]
+    xs = _space_to_depth(x)
+    hh, ww = xs.shape[1], xs.shape[2]
+    h = xs.reshape(bsz * hh * ww, xs.shape[-1])
+    (w0, b0), rest = convs[0], convs[1:]
+    h = _flat_conv(h, _stride2_kernel_to_s2d(w0), b0, ww)
+    for w, bb in rest:
+        h = _flat_conv(h, w, bb, ww)
+    oh = hh - 1 - 2 * len(rest)
+    ow = ww - 1 - 2 * len(rest)
+    h = jnp.pad(h, ((0, bsz * hh * ww - h.shape[0]), (0, 0)))
+    h = h.reshape(bsz, hh, ww, h.shape[-1])[:, :oh, :ow]
+    return h.reshape(bsz, -1)
+
+
+class Encoder(nn.Module):
+    """DrQ-v2/FISH pixel encoder: uint8 [..., H, W, C] -> float32 [..., feature_dim].
+
+    impl="fast": chunked flat-matmul convolutions (fast on CPU, see module doc);
+    impl="conv": plain flax nn.Conv reference. Both share one parameter pytree
+    (Conv_0..Conv_3, Dense_0, LayerNorm_0), so params are interchangeable.
+    ``chunk`` = images per lax.map step of the fast conv stack.
+    """
+    feature_dim: int = 512
+    impl: str = "fast"
+    num_filters: int = 32
+    chunk: int = 4
+
+    @nn.compact
+    def __call__(self, obs):
+        lead = obs.shape[:-3]
+        hgt, wid, cin = obs.shape[-3:]
+        x = obs.reshape((-1, hgt, wid, cin)).astype(jnp.float32) / 255.0 - 0.5
+        bsz = x.shape[0]
+        nf = self.num_filters
+        if self.impl == "conv":
+            h = x
+            for i in range(4):
+                h = nn.Conv(nf, (3, 3), strides=(2, 2) if i == 0 else (1, 1),
+                            padding="VALID", name=f"Conv_{i}")(h)
+                h = nn.relu(h)
+            h = h.reshape(bsz, -1)
+        elif self.impl == "fast":
+            if hgt % 2 or wid % 2:
+                raise ValueError("impl='fast' needs even H and W")
+            convs = [_ConvParams(nf, cin if i == 0 else nf, name=f"Conv_{i}")() for i in range(4)]
+            ch = max(1, min(self.chunk, bsz))
+            nchunks = math.ceil(bsz / ch)
+            pad = nchunks * ch - bsz
+            xp = jnp.pad(x, ((0, pad), (0, 0), (0, 0), (0, 0))) if pad else x
+            xp = xp.reshape(nchunks, ch, hgt, wid, cin)
+            h = lax.map(lambda xc: _fast_conv_stack(xc, convs), xp)
+            h = h.reshape(nchunks * ch, -1)[:bsz]
+        else:
+            raise ValueError(f"unknown impl {self.impl!r}")
+        h = nn.Dense(self.feature_dim, name="Dense_0")(h)
+        h = nn.LayerNorm(name="LayerNorm_0")(h)
+        h = jnp.tanh(h)
+        return h.reshape(lead + (self.feature_dim,))
+
+
+def random_shift(rng, images, pad: int = 4):
+    """DrQ random shift: replicate-pad by ``pad`` then random-crop back to HxW.
+
+    images: [..., H, W, C] (any dtype, e.g. uint8); each image gets its own
+    integer shift in [-pad, pad] per axis. Jittable and vmappable; pad=0 is identity.
+    """
+    if pad == 0:
+        return images
+    lead = images.shape[:-3]
+    h, w, c = images.shape[-3:]
+    flat = images.reshape((-1, h, w, c))
+    n = flat.shape[0]
+    padded = jnp.pad(flat, ((0, 0), (pad, pad), (pad, pad), (0, 0)), mode="edge")
+    offs = jax.random.randint(rng, (n, 2), 0, 2 * pad + 1)
+
+    def crop(img, off):
+        return lax.dynamic_slice(img, (off[0], off[1], 0), (h, w, c))
+
+    out = jax.vmap(crop)(padded, offs)
+    return out.reshape(lead + (h, w, c))

@@ -1,0 +1,73 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fish_jax.encoder import Encoder, random_shift
+
+B = 4
+
+
+@pytest.fixture(scope="module")
+def setup():
+    obs = jax.random.randint(jax.random.PRNGKey(1), (B, 84, 84, 3), 0, 256).astype(jnp.uint8)
+    fast, conv = Encoder(impl="fast", chunk=2), Encoder(impl="conv")
+    params = fast.init(jax.random.PRNGKey(0), obs)
+    return obs, fast, conv, params
+
+
+def test_same_param_structure(setup):
+    obs, fast, conv, params = setup
+    p_conv = conv.init(jax.random.PRNGKey(0), obs)
+    assert jax.tree.structure(p_conv) == jax.tree.structure(params)
+    for a, b in zip(jax.tree.leaves(p_conv), jax.tree.leaves(params)):
+        assert a.shape == b.shape and a.dtype == b.dtype
+        np.testing.assert_array_equal(a, b)  # same init too
+    assert params["params"]["Dense_0"]["kernel"].shape == (32 * 35 * 35, 512)
+
+
+def test_fast_matches_conv_outputs_and_grads(setup):
+    obs, fast, conv, params = setup
+    yf = jax.jit(fast.apply)(params, obs)
+    yc = jax.jit(conv.apply)(params, obs)
+    assert yf.shape == (B, 512) and yf.dtype == jnp.float32
+    np.testing.assert_allclose(yf, yc, rtol=1e-4, atol=1e-4)
+    loss = lambda m: (lambda p: jnp.sum(m.apply(p, obs) * jnp.linspace(-1, 1, 512)))
+    gf = jax.jit(jax.grad(loss(fast)))(params)
+    gc = jax.jit(jax.grad(loss(conv)))(params)
+    for a, b in zip(jax.tree.leaves(gf), jax.tree.leaves(gc)):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4 * float(jnp.abs(b).max()) + 1e-6)
+
+
+def test_leading_dims_and_uneven_chunks(setup):
+    obs, fast, conv, params = setup
+    y = fast.apply(params, obs[:3].reshape(3, 1, 84, 84, 3))  # 3 images, chunk 2 -> padded
+    assert y.shape == (3, 1, 512)
+    np.testing.assert_allclose(y[:, 0], conv.apply(params, obs[:3]), rtol=1e-4, atol=1e-4)
+
+
+def test_vmap_over_params(setup):
+    obs, fast, conv, params = setup
+    ps = jax.vmap(lambda k: fast.init(k, obs))(jax.random.split(jax.random.PRNGKey(3), 2))
+    yv = jax.jit(jax.vmap(fast.apply, in_axes=(0, None)))(ps, obs)
+    for i in range(2):
+        p_i = jax.tree.map(lambda x: x[i], ps)
+        np.testing.assert_allclose(yv[i], fast.apply(p_i, obs), rtol=1e-5, atol=1e-5)
+
+
+def test_random_shift():
+    imgs = jax.random.randint(jax.random.PRNGKey(0), (2, 3, 84, 84, 3), 0, 256).astype(jnp.uint8)
+    key = jax.random.PRNGKey(5)
+    out = jax.jit(random_shift)(key, imgs)
+    assert out.shape == imgs.shape and out.dtype == jnp.uint8
+    np.testing.assert_array_equal(out, jax.jit(random_shift)(key, imgs))
+    assert not np.array_equal(out, imgs)
+    np.testing.assert_array_equal(random_shift(key, imgs, pad=0), imgs)
+    # each image equals the edge-padded original cropped at some offset within [0, 2*pad]
+    flat_in, flat_out = np.asarray(imgs).reshape(-1, 84, 84, 3), np.asarray(out).reshape(-1, 84, 84, 3)
+    for a, b in zip(flat_in, flat_out):
+        padded = np.pad(a, ((4, 4), (4, 4), (0, 0)), mode="edge")
+        assert any(np.array_equal(padded[i:i + 84, j:j + 84], b) for i in range(9) for j in range(9))
+    # vmappable over keys
+    outs = jax.vmap(random_shift, in_axes=(0, None))(jax.random.split(key, 2), imgs[0])
+    assert outs.shape == (2,) + imgs.shape[1:]
