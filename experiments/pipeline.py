@@ -112,7 +112,7 @@ def run_experiment(args, env, demos, eval_placements):
     timing["phase1_bc"] = time.time() - t0
 
     rc_summary = {"pairwise_accuracy_mean": None, "spearman_mean": None}
-    if args.method in ("fish", "reward-check"):
+    if args.method == "reward-check" or (args.method == "fish" and not args.skip_reward_check):
         rc_summary = reward_check(args, env, demos, cfg, bc_params, keys, out)
         timing["reward_check"] = rc_summary.pop("seconds")
     if args.method == "reward-check":

@@ -30,7 +30,7 @@ def parse_args(argv=None):
     p.add_argument("--demos", default=None, help=".npz demos (default: the scripted expert's, cached)")
     p.add_argument("--reward", default="ot", choices=("ot", "oracle"), help="OT reward or privileged dense reward")
     p.add_argument("--bc-steps", type=int, default=None, help="BC pretraining steps (default: per task)")
-    p.add_argument("--bc-batch", type=int, default=64)
+    p.add_argument("--bc-batch", type=int, default=32, help="BC batch size")
     p.add_argument("--seed-frames", type=int, default=260, help="online frames before the first update")
     p.add_argument("--ddpg-hidden", type=int, default=1024, help="actor/critic hidden width")
     p.add_argument("--ddpg-batch", type=int, default=256, help="DDPG batch size")
@@ -39,6 +39,7 @@ def parse_args(argv=None):
     p.add_argument("--cache-dir", default=None, help="phase-1 cache (default ./cache)")
     p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
     p.add_argument("--overwrite", action="store_true", help="delete an existing --out first")
+    p.add_argument("--skip-reward-check", action="store_true", help="skip the OT reward check (quick runs, tests)")
     p.add_argument("--no-media", action="store_true", help="skip plots and GIFs")
     args = p.parse_args(argv)
     if args.task not in envs.TASKS:
@@ -53,7 +54,8 @@ def parse_args(argv=None):
     except ValueError:
         p.error(f"--seeds must be a count or a comma list of integers, got {args.seeds!r}")
     if not args.seed_list or len(set(args.seed_list)) != len(args.seed_list):
-        p.error("--seeds must name at least one seed, without repeats")
+        p.error("--seeds must name at least one seed, without repeats (a count N >= 1 means seeds 0..N-1; "
+                "a single seed s is written 's,')")
     if args.resume and args.overwrite:
         p.error("--resume and --overwrite exclude each other")
     for name in ("frames", "parallel_envs", "eval_every", "chunk", "bc_batch", "ddpg_hidden", "ddpg_batch"):
@@ -103,7 +105,7 @@ def main(argv=None):
     from experiments.pipeline import run_experiment
     try:
         return run_experiment(args, env, demos, eval_placements)
-    except common.CheckpointError as e:
+    except (common.CheckpointError, FloatingPointError) as e:
         fail(str(e))
     except KeyboardInterrupt:
         print("\ninterrupted; continue with --resume", file=sys.stderr)
