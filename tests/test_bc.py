@@ -1,0 +1,55 @@
+"""BC pretraining learns a synthetic pixel task; the BC update is vmappable over seeds."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fish_jax.bc import BCPolicy, bc_init, bc_update, pretrain_bc
+
+H = 32
+
+
+def synthetic(n_demos=3, t=10, seed=0):
+    """A bright 6x6 square on a dark image; the action is the square's (row, col) in [-1, 1]."""
+    rng = np.random.default_rng(seed)
+    pos = rng.integers(4, H - 10, size=(n_demos, t + 1, 2))
+    pix = np.full((n_demos, t + 1, H, H, 3), 20, np.uint8)
+    for i in range(n_demos):
+        for j in range(t + 1):
+            r, c = pos[i, j]
+            pix[i, j, r:r + 6, c:c + 6] = (230, 200, 40)
+    actions = (pos[:, :t] - (H - 6) / 2) / ((H - 6) / 2)
+    return jnp.asarray(pix), jnp.asarray(actions, jnp.float32)
+
+
+@pytest.fixture(scope="module")
+def pretrained():
+    pix, act = synthetic()
+    model = BCPolicy(action_dim=2, feature_dim=64, hidden=128)
+    params, losses = jax.jit(lambda k: pretrain_bc(k, model, pix, act, steps=400, batch_size=16, lr=1e-3, pad=0))(
+        jax.random.PRNGKey(0))
+    return model, params, np.asarray(losses), pix, act
+
+
+def test_bc_pretraining_fits(pretrained):
+    model, params, losses, pix, act = pretrained
+    baseline = float(jnp.var(act))  # predicting the mean action
+    mse = float(jnp.mean((model.apply(params, pix[:, :-1].reshape(-1, H, H, 3)) - act.reshape(-1, 2)) ** 2))
+    # measured: about 1e-3 after 400 steps (baseline about 0.25)
+    assert mse < 0.02 < baseline, (mse, baseline)
+    assert losses[-20:].mean() < 0.2 * losses[:20].mean()
+
+
+def test_bc_update_vmapped_equals_separate():
+    pix, act = synthetic(seed=1)
+    model = BCPolicy(action_dim=2, feature_dim=32, hidden=64)
+    obs, acts = pix[:, 0], act[:, 0]
+    keys = jax.random.split(jax.random.PRNGKey(3), 4)
+    states = jax.vmap(lambda k: bc_init(k, model, (H, H, 3)))(keys)
+    step = lambda s, k: bc_update(s, model, obs, acts, k)
+    batched, losses = jax.jit(jax.vmap(step))(states, keys)
+    for i in range(4):
+        single, loss = jax.jit(step)(jax.tree.map(lambda x: x[i], states), keys[i])
+        np.testing.assert_allclose(float(loss), float(losses[i]), rtol=1e-5)
+        for a, b in zip(jax.tree.leaves(single.params), jax.tree.leaves(jax.tree.map(lambda x: x[i], batched.params))):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
