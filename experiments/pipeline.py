@@ -152,9 +152,12 @@ def run_experiment(args, env, demos, eval_placements):
         for r in range(n):
             history.append({k: metrics[k][:, r].tolist() for k in metrics})
         done_rounds += n
-        common.save_tree(latest, carry, {**meta, "round": json.dumps(done_rounds)})
-        with open(os.path.join(out, "history.json"), "w") as f:
+        # History first, checkpoint second: a kill in between leaves extra history rows,
+        # which a resume truncates to the checkpoint's round count.
+        with open(os.path.join(out, "history.json.tmp"), "w") as f:
             json.dump(history, f)
+        os.replace(os.path.join(out, "history.json.tmp"), os.path.join(out, "history.json"))
+        common.save_tree(latest, carry, {**meta, "round": json.dumps(done_rounds)})
         h = history[-1]
         ev = np.nanmean(h["eval_success"]) if not np.all(np.isnan(h["eval_success"])) else float("nan")
         _progress(f"frames {int(h['frames'][0])}/{cfg.rounds * cfg.episode_frames}  "
