@@ -196,14 +196,14 @@ def bench_seeds(quick: bool) -> dict:
     n_rounds = cfg.for_env(common.env_fns(env)).rounds
     bc1 = jax.jit(program.pretrain)(jax.random.PRNGKey(0))[0]
     res = {"frames_per_seed": frames, "parallel_envs": p_envs, "note": "online phase only (BC excluded)", "by_S": {}}
-    one = jax.jit(lambda k, bc: program.rounds(*program.init(k, bc), n_rounds)[1]["ot_return"])
+    one = jax.jit(lambda k, bc: program.rounds(*program.init(k, bc), n_rounds)[1]["episode_return"])
     tc = time.perf_counter()
     one.lower(jax.random.PRNGKey(0), bc1).compile()
     res["compile_single_s"] = time.perf_counter() - tc
     for s in ((1, 2) if quick else (1, 4, 8)):
         keys = jax.random.split(jax.random.PRNGKey(1), s)
         bcs = jax.tree.map(lambda x: jnp.stack([x] * s), bc1)
-        many = jax.jit(jax.vmap(lambda k, bc: program.rounds(*program.init(k, bc), n_rounds)[1]["ot_return"]))
+        many = jax.jit(jax.vmap(lambda k, bc: program.rounds(*program.init(k, bc), n_rounds)[1]["episode_return"]))
         tc = time.perf_counter()
         many_c = many.lower(keys, bcs).compile()
         compile_s = time.perf_counter() - tc

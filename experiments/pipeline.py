@@ -161,7 +161,7 @@ def run_experiment(args, env, demos, eval_placements):
         h = history[-1]
         ev = np.nanmean(h["eval_success"]) if not np.all(np.isnan(h["eval_success"])) else float("nan")
         _progress(f"frames {int(h['frames'][0])}/{cfg.rounds * cfg.episode_frames}  "
-                  f"OT return {np.mean(h['ot_return']):.3f}  offset {np.mean(h['mean_abs_offset']):.3f}  "
+                  f"{args.reward} return {np.mean(h['episode_return']):.3f}  offset {np.mean(h['mean_abs_offset']):.3f}  "
                   f"eval success {ev:.2f}  [{time.time() - t0:.0f} s]")
     timing["online"] = time.time() - t0 - compile_time
     timing["online_compile"] = compile_time

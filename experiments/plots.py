@@ -35,7 +35,7 @@ def learning_curve(history, path):
 def reward_vs_success(history, path):
     plt = _plt()
     frames = np.array([h["frames"][0] for h in history])
-    ret = np.array([h["ot_return"] for h in history]).mean(1)
+    ret = np.array([h["episode_return"] for h in history]).mean(1)
     tr = np.array([h["train_success"] for h in history]).mean(1)
     fig, ax = plt.subplots(figsize=(5, 3.2))
     ax.plot(frames, ret, color="C1", label="episode reward (unscaled, mean)")

@@ -219,7 +219,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         ev = jax.lax.cond(do_eval, lambda: evaluate(ctx, agent.actor, eval_placements),
                           lambda: jax.tree.map(lambda x: jnp.full_like(x, jnp.nan),
                                                jax.eval_shape(evaluate, ctx, agent.actor, eval_placements)))
-        metrics = {"frames": frames, "updates": c.updates + allowed, "ot_return": returns.mean(),
+        metrics = {"frames": frames, "updates": c.updates + allowed, "episode_return": returns.mean(),
                    "reward_scale": scale, "train_success": ep["success"].mean(),
                    "train_final_dense": ep["dense"][:, -1].mean(),
                    "mean_abs_offset": jnp.sum(jnp.abs(ep["a_r"]) * mask) / (P * T * jnp.maximum(mask.sum(), 1)),
