@@ -302,14 +302,14 @@ def main(argv=None):
         names = [n for n in args.only.split(",") if n]
     fns = {"render": bench_render, "env": bench_env, "ot": bench_ot, "encoder": bench_encoder, "seeds": bench_seeds}
     results = {"machine": machine_info(), "quick": args.quick}
+    tag = "_quick" if args.quick else ""
     for n in names:
         t0 = time.time()
         print(f"[bench] {n} ...", file=sys.stderr, flush=True)
         results[n] = fns[n](args.quick)
         results[n]["bench_wall_s"] = time.time() - t0
-    tag = "_quick" if args.quick else ""
-    with open(os.path.join(out, f"benchmarks{tag}.json"), "w") as f:
-        json.dump(results, f, indent=2)
+        with open(os.path.join(out, f"benchmarks{tag}.json"), "w") as f:  # after each, so partial runs keep data
+            json.dump(results, f, indent=2)
     with open(os.path.join(out, "BENCHMARKS.md" if not args.quick else "BENCHMARKS_quick.md"), "w") as f:
         f.write(markdown(results))
     print(markdown(results))
