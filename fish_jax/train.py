@@ -60,7 +60,7 @@ class TrainConfig:
     frames_per_update: int = struct.field(pytree_node=False, default=2)
     eval_every: int = struct.field(pytree_node=False, default=1)  # rounds
     bc_steps: int = struct.field(pytree_node=False, default=1000)
-    bc_batch: int = struct.field(pytree_node=False, default=64)
+    bc_batch: int = struct.field(pytree_node=False, default=32)  # the CLI default too
     knn_k: int = struct.field(pytree_node=False, default=5)
     feature_dim: int = struct.field(pytree_node=False, default=512)
     bc_lr: float = 1e-4
