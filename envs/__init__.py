@@ -1,6 +1,8 @@
 """MJX scenes, the pure-JAX renderer, scripted experts and demonstrations."""
 from __future__ import annotations
 
+import dataclasses
+
 from envs.core import Env, State, Task, validate_placements
 from envs.peg_in_cup import PegInCup
 
@@ -16,7 +18,7 @@ def make(name: str, **overrides) -> Env:
         raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(TASKS)}")
     env_kwargs = {k: overrides.pop(k) for k in list(overrides) if k in _ENV_KEYS}
     task_cls = _TASKS[name]
-    fields = {f.name for f in __import__("dataclasses").fields(task_cls)}
+    fields = {f.name for f in dataclasses.fields(task_cls)}
     unknown = set(overrides) - fields
     if unknown:
         raise ValueError(f"unknown overrides for {name!r}: {sorted(unknown)}; "

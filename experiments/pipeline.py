@@ -5,6 +5,7 @@ import csv
 import dataclasses
 import json
 import os
+import sys
 import time
 
 import jax
@@ -21,7 +22,6 @@ DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
 
 
 def _progress(msg):
-    import sys
     sys.stderr.write("\r" + msg[:150].ljust(150))
     sys.stderr.flush()
 
@@ -61,7 +61,7 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
         _progress(f"phase 1: done in {time.time() - t0:.0f} s, final BC loss "
                   f"{np.asarray(losses)[:, -50:].mean():.5f}\n")
     loaded = [common.load_tree(p, like)[0][0] for p in paths]  # (params, losses) -> params
-    return jax.tree.map(lambda *x: jnp.stack(x), *loaded), time.time()
+    return jax.tree.map(lambda *x: jnp.stack(x), *loaded)
 
 
 def reward_check(args, env, demos, cfg, bc_params, keys, out):
@@ -108,7 +108,7 @@ def run_experiment(args, env, demos, eval_placements):
     cache_dir = args.cache_dir or common.DEFAULT_CACHE
 
     t0 = time.time()
-    bc_params, _ = phase1(program, cfg, env, demos, seeds, k_bc, cache_dir)
+    bc_params = phase1(program, cfg, env, demos, seeds, k_bc, cache_dir)
     timing["phase1_bc"] = time.time() - t0
 
     rc_summary = {"pairwise_accuracy_mean": None, "spearman_mean": None}
@@ -167,7 +167,7 @@ def run_experiment(args, env, demos, eval_placements):
     timing["online_compile"] = compile_time
     if cfg.rounds:
         common.save_tree(os.path.join(ckpt_dir, "final"), carry, {**meta, "round": json.dumps(done_rounds)})
-        print(file=__import__("sys").stderr)
+        print(file=sys.stderr)
 
     # Final deterministic evaluation, all placements in parallel, every seed.
     t0 = time.time()
