@@ -84,85 +84,104 @@ def _quad_roots(a, b, c):
 
 
 def _first_positive(*cands):
-    """Smallest positive candidate per element, with the index of its candidate."""
-    t = jnp.stack([jnp.where(c > _EPS, c, _INF) for c in cands], -1)
-    return jnp.min(t, -1), jnp.argmin(t, -1)
+    """Smallest positive candidate per element (inf where none)."""
+    t = _INF
+    for c in cands:
+        t = jnp.minimum(t, jnp.where(c > _EPS, c, _INF))
+    return t
 
 
-def _hit_plane(o, d, size):
-    t = -o[..., 2] / jnp.where(jnp.abs(d[..., 2]) < _EPS, _EPS, d[..., 2])
-    p = o + t[..., None] * d
-    inside = ((size[..., 0] <= 0) | (jnp.abs(p[..., 0]) <= size[..., 0])) & (
-        (size[..., 1] <= 0) | (jnp.abs(p[..., 1]) <= size[..., 1]))
-    t = jnp.where(inside & (t > _EPS), t, _INF)
-    return t, jnp.broadcast_to(jnp.array([0.0, 0.0, 1.0]), p.shape)
+# Depth pass: ray parameter of the first hit with each geom, in the geom's local frame.
+# Components are separate [pixels, geoms] arrays (o: [1, G] each, d: [P, G] each, size:
+# [1, G] each), which vectorises far better on a CPU than [P, G, 3].  Normals are
+# computed afterwards for the winning geom only (`_local_normal`).
+
+def _t_plane(o, d, size):
+    t = -o[2] / jnp.where(jnp.abs(d[2]) < _EPS, _EPS, d[2])
+    px, py = o[0] + t * d[0], o[1] + t * d[1]
+    inside = ((size[0] <= 0) | (jnp.abs(px) <= size[0])) & ((size[1] <= 0) | (jnp.abs(py) <= size[1]))
+    return jnp.where(inside & (t > _EPS), t, _INF)
 
 
-def _hit_ellipsoid(o, d, radii):
-    os_, ds = o / radii, d / radii
-    t0, t1 = _quad_roots(jnp.sum(ds * ds, -1), 2 * jnp.sum(os_ * ds, -1), jnp.sum(os_ * os_, -1) - 1)
-    t, _ = _first_positive(t0, t1)
-    p = o + t[..., None] * d
-    return t, p / (radii * radii)
+def _dot(a, b):
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 
 
-def _hit_sphere(o, d, size):
-    return _hit_ellipsoid(o, d, jnp.repeat(size[..., :1], 3, -1))
+def _t_ellipsoid(o, d, size):
+    os_ = [o[i] / size[i] for i in range(3)]
+    ds = [d[i] / size[i] for i in range(3)]
+    return _first_positive(*_quad_roots(_dot(ds, ds), 2 * _dot(os_, ds), _dot(os_, os_) - 1))
+
+
+def _t_sphere(o, d, size):
+    b = _dot(o, d)  # d is unit length
+    return _first_positive(*_quad_roots(jnp.ones_like(b), 2 * b, _dot(o, o) - size[0] * size[0]))
 
 
 def _cylinder_side(o, d, r, h):
-    t0, t1 = _quad_roots(d[..., 0] ** 2 + d[..., 1] ** 2,
-                         2 * (o[..., 0] * d[..., 0] + o[..., 1] * d[..., 1]),
-                         o[..., 0] ** 2 + o[..., 1] ** 2 - r * r)
-    z0, z1 = o[..., 2] + t0 * d[..., 2], o[..., 2] + t1 * d[..., 2]
+    t0, t1 = _quad_roots(d[0] * d[0] + d[1] * d[1], 2 * (o[0] * d[0] + o[1] * d[1]),
+                         o[0] * o[0] + o[1] * o[1] - r * r)
+    z0, z1 = o[2] + t0 * d[2], o[2] + t1 * d[2]
     return jnp.where(jnp.abs(z0) <= h, t0, _INF), jnp.where(jnp.abs(z1) <= h, t1, _INF)
 
 
-def _hit_capsule(o, d, size):
-    r, h = size[..., 0], size[..., 1]
-    s0, s1 = _cylinder_side(o, d, r, h)
-    caps = []
+def _t_capsule(o, d, size):
+    r, h = size[0], size[1]
+    cands = list(_cylinder_side(o, d, r, h))
+    b_shared, cc = _dot(o, d), _dot(o, o) - r * r
+    for sign in (1.0, -1.0):  # end spheres at z = +-h: |o - s h e_z|^2 expanded
+        b = b_shared - sign * h * d[2]
+        c = cc - 2 * sign * h * o[2] + h * h
+        cands += list(_quad_roots(jnp.ones_like(b), 2 * b, c))
+    return _first_positive(*cands)
+
+
+def _t_cylinder(o, d, size):
+    r, h = size[0], size[1]
+    cands = list(_cylinder_side(o, d, r, h))
+    dz = jnp.where(jnp.abs(d[2]) < _EPS, _EPS, d[2])
     for sign in (1.0, -1.0):
-        oc = o - jnp.stack([jnp.zeros_like(h), jnp.zeros_like(h), sign * h], -1)
-        c0, c1 = _quad_roots(jnp.sum(d * d, -1), 2 * jnp.sum(oc * d, -1), jnp.sum(oc * oc, -1) - r * r)
-        caps += [c0, c1]
-    t, _ = _first_positive(s0, s1, *caps)
-    p = o + t[..., None] * d
-    axis_z = jnp.clip(p[..., 2], -h, h)
-    n = p - jnp.stack([jnp.zeros_like(axis_z), jnp.zeros_like(axis_z), axis_z], -1)
-    return t, n
+        tc = (sign * h - o[2]) / dz
+        px, py = o[0] + tc * d[0], o[1] + tc * d[1]
+        cands.append(jnp.where(px * px + py * py <= r * r, tc, _INF))
+    return _first_positive(*cands)
 
 
-def _hit_cylinder(o, d, size):
-    r, h = size[..., 0], size[..., 1]
-    s0, s1 = _cylinder_side(o, d, r, h)
-    dz = jnp.where(jnp.abs(d[..., 2]) < _EPS, _EPS, d[..., 2])
-    disks = []
-    for sign in (1.0, -1.0):
-        tc = (sign * h - o[..., 2]) / dz
-        pc = o + tc[..., None] * d
-        disks.append(jnp.where(pc[..., 0] ** 2 + pc[..., 1] ** 2 <= r * r, tc, _INF))
-    t, which = _first_positive(s0, s1, *disks)
-    p = o + t[..., None] * d
-    side = jnp.stack([p[..., 0], p[..., 1], jnp.zeros_like(t)], -1)
-    cap = jnp.stack([jnp.zeros_like(t), jnp.zeros_like(t), jnp.where(which == 2, 1.0, -1.0)], -1)
-    return t, jnp.where((which < 2)[..., None], side, cap)
-
-
-def _hit_box(o, d, size):
-    dd = jnp.where(jnp.abs(d) < _EPS, _EPS, d)
-    ta, tb = (-size - o) / dd, (size - o) / dd
-    tmin, tmax = jnp.minimum(ta, tb), jnp.maximum(ta, tb)
-    t_near, t_far = jnp.max(tmin, -1), jnp.min(tmax, -1)
+def _t_box(o, d, size):
+    t_near, t_far = -_INF, _INF
+    for i in range(3):
+        inv = 1.0 / jnp.where(jnp.abs(d[i]) < _EPS, _EPS, d[i])
+        ta, tb = (-size[i] - o[i]) * inv, (size[i] - o[i]) * inv
+        t_near = jnp.maximum(t_near, jnp.minimum(ta, tb))
+        t_far = jnp.minimum(t_far, jnp.maximum(ta, tb))
     hit = (t_far >= t_near) & (t_far > _EPS)
-    t = jnp.where(hit, jnp.where(t_near > _EPS, t_near, t_far), _INF)
-    face = jnp.argmax(tmin, -1)
-    n = jax.nn.one_hot(face, 3) * -jnp.sign(dd)
-    return t, n
+    return jnp.where(hit, jnp.where(t_near > _EPS, t_near, t_far), _INF)
 
 
-_HIT = {PLANE: _hit_plane, SPHERE: _hit_sphere, CAPSULE: _hit_capsule,
-        ELLIPSOID: _hit_ellipsoid, CYLINDER: _hit_cylinder, BOX: _hit_box}
+_DEPTH = {PLANE: _t_plane, SPHERE: _t_sphere, CAPSULE: _t_capsule,
+          ELLIPSOID: _t_ellipsoid, CYLINDER: _t_cylinder, BOX: _t_box}
+
+
+def _local_normal(typ, p, size):
+    """Outward normal (unnormalised) of a geom of type `typ` at local surface point p [..., 3]."""
+    zero = jnp.zeros_like(p[..., 0])
+    if typ == PLANE:
+        return jnp.stack([zero, zero, jnp.ones_like(zero)], -1)
+    if typ in (SPHERE, ELLIPSOID):
+        radii = size[..., :1] if typ == SPHERE else size
+        return p / (radii * radii)
+    if typ == CAPSULE:
+        h = size[..., 1]
+        return p - jnp.stack([zero, zero, jnp.clip(p[..., 2], -h, h)], -1)
+    if typ == CYLINDER:
+        r, h = size[..., 0], size[..., 1]
+        on_cap = (h - jnp.abs(p[..., 2])) * r < (r - jnp.hypot(p[..., 0], p[..., 1])) * h
+        side = jnp.stack([p[..., 0], p[..., 1], zero], -1)
+        cap = jnp.stack([zero, zero, jnp.sign(p[..., 2])], -1)
+        return jnp.where(on_cap[..., None], cap, side)
+    # box: the face whose slab the point is deepest along
+    face = jnp.argmax(jnp.abs(p) / jnp.maximum(size, _EPS), -1)
+    return jax.nn.one_hot(face, 3) * jnp.sign(p)
 
 
 def cast(model, data, camera, height: int, width: int, groups: Sequence[int] = DEFAULT_GROUPS):
@@ -170,30 +189,37 @@ def cast(model, data, camera, height: int, width: int, groups: Sequence[int] = D
     origin, dirs = camera_rays(model, data, camera, height, width)
     visible = _visible_geoms(model, groups)
     gtype = np.asarray(model.geom_type)
-    ts, ns, ids = [], [], []
+    n_pix = dirs.shape[0]
+    if visible.size == 0:
+        return jnp.full(n_pix, _INF), jnp.full(n_pix, -1, jnp.int32), jnp.zeros((n_pix, 3)), dirs
+    ts, ids = [], []
     for typ in SUPPORTED_TYPES:
         idx = visible[gtype[visible] == typ]
         if idx.size == 0:
             continue
         pos, mat = data.geom_xpos[idx], data.geom_xmat[idx].reshape(-1, 3, 3)
-        size = model.geom_size[idx]
-        # Ray into each geom's local frame: [P, G, 3].
-        o_l = jnp.einsum("gji,gj->gi", mat, origin[None] - pos)[None]
-        d_l = jnp.einsum("gji,pj->pgi", mat, dirs)
-        t, n_l = _HIT[typ](jnp.broadcast_to(o_l, d_l.shape), d_l, size[None])
-        ts.append(t)
-        ns.append(jnp.einsum("gij,pgj->pgi", mat, n_l))
+        o_l = jnp.einsum("gji,gj->ig", mat, origin[None] - pos)[:, None]  # [3, 1, G]
+        d_l = jnp.einsum("gji,pj->ipg", mat, dirs)  # [3, P, G]
+        size = model.geom_size[idx].T[:, None]  # [3, 1, G]
+        ts.append(_DEPTH[typ](tuple(o_l), tuple(d_l), tuple(size)))
         ids.append(idx)
-    n_pix = dirs.shape[0]
-    if not ts:
-        return jnp.full(n_pix, _INF), jnp.full(n_pix, -1, jnp.int32), jnp.zeros((n_pix, 3)), dirs
-    t_all, n_all = jnp.concatenate(ts, 1), jnp.concatenate(ns, 1)
     ids_all = np.concatenate(ids).astype(np.int32)
+    t_all = jnp.concatenate(ts, 1)
     best = jnp.argmin(t_all, 1)
-    depth = jnp.take_along_axis(t_all, best[:, None], 1)[:, 0]
-    normal = jnp.take_along_axis(n_all, best[:, None, None], 1)[:, 0]
+    depth = jnp.min(t_all, 1)
+    hit = depth < _INF / 2
+    geom = jnp.where(hit, jnp.asarray(ids_all)[best], -1)
+    # Normals for the winning geom only: its local frame, per type present in the scene.
+    g = jnp.asarray(ids_all)[best]
+    pos, mat, size = data.geom_xpos[g], data.geom_xmat[g].reshape(-1, 3, 3), model.geom_size[g]
+    point = origin + jnp.where(hit, depth, 0.0)[:, None] * dirs
+    p_l = jnp.einsum("pji,pj->pi", mat, point - pos)
+    types = sorted(set(gtype[ids_all].tolist()))
+    n_l = _local_normal(types[0], p_l, size)
+    for typ in types[1:]:
+        n_l = jnp.where((jnp.asarray(gtype)[g] == typ)[:, None], _local_normal(typ, p_l, size), n_l)
+    normal = jnp.einsum("pij,pj->pi", mat, n_l)
     normal = normal / (jnp.linalg.norm(normal, axis=-1, keepdims=True) + 1e-12)
-    geom = jnp.where(depth < _INF / 2, jnp.asarray(ids_all)[best], -1)
     return depth, geom, normal, dirs
 
 
