@@ -154,6 +154,9 @@ def bench_ot(quick: bool) -> dict:
         f = jax.jit(jax.vmap(lambda a: ot_rewards(a, yj)))
         jax.block_until_ready(f(xj))
         row = {"jax_ms_per_pair": _per(timed(lambda: jax.block_until_ready(f(xj)), reps), n_ep * n_demo)}
+        f_ott = jax.jit(jax.vmap(lambda a: ot_rewards(a, yj, solver="ott")))
+        jax.block_until_ready(f_ott(xj))
+        row["ott_solver_ms_per_pair"] = _per(timed(lambda: jax.block_until_ready(f_ott(xj)), reps), n_ep * n_demo)
         if pot is not None:
             costs = np.asarray(jax.vmap(lambda a: cosine_cost(a, yj))(xj), np.float64)
             n_pot = min(n_ep, 8 if t >= 400 else n_ep)
@@ -259,10 +262,13 @@ def markdown(results: dict) -> str:
     o = results.get("ot")
     if o:
         L += [f"## OT rewards ({o['episodes']} episodes x {o['demos']} demos, D = {o['dim']}), ms per pair", "",
-              "| T | fish_jax.ot | POT | speedup |", "|---|---|---|---|"]
+              "| T | fish_jax.ot (scaling) | fish_jax.ot (ott-jax solver) | POT | speedup vs POT |",
+              "|---|---|---|---|---|"]
         for t, row in o["by_T"].items():
             pot_t = fmt(row["pot_ms_per_pair"]) if "pot_ms_per_pair" in row else "skipped"
-            L.append(f"| {t} | {fmt(row['jax_ms_per_pair'])} | {pot_t} | {row.get('speedup_vs_pot', float('nan')):.1f}x |")
+            ott_t = fmt(row["ott_solver_ms_per_pair"]) if "ott_solver_ms_per_pair" in row else "-"
+            L.append(f"| {t} | {fmt(row['jax_ms_per_pair'])} | {ott_t} | {pot_t} | "
+                     f"{row.get('speedup_vs_pot', float('nan')):.1f}x |")
         L.append("")
     c = results.get("encoder")
     if c:

@@ -1,11 +1,19 @@
-"""Optimal-transport rewards: Sinkhorn (ott-jax) between rollout and demo features.
+"""Optimal-transport rewards: Sinkhorn between rollout and demo features.
 
 r_t = -sum_j P_tj C_tj with the cosine cost C, uniform marginals, absolute epsilon and
-a fixed number of Sinkhorn iterations (min == max iterations, so ott-jax runs a
-`lax.scan`, which stays fast under `vmap`).  With several demos the one with the
-highest total reward is used.  The cost matrices of all demos are built in one
-batched matmul on unit-normalised features and handed to ott-jax as a `Geometry`, so
-the solver never recomputes costs (this, not the solver, is what batching buys).
+a fixed number of Sinkhorn iterations.  With several demos the one with the highest
+total reward is used.  The cost matrices of all demos come from one batched matmul on
+unit-normalised features.
+
+Two solvers give the same plan (tests: both against POT to 1e-4):
+- "scaling" (default): Sinkhorn-Knopp matrix scaling in float32, stabilised by
+  absorbing the scalings into log-domain potentials every `ABSORB_EVERY` iterations
+  (Schmitzer 2019), starting from potentials that make the kernel's largest entry in
+  every row and column 1.  Between absorptions an iteration is two small mat-vecs, so
+  a call does 10 exponentials of the cost matrix instead of ott-jax's 200 log-sum-exps.
+- "ott": ott-jax's `Sinkhorn` on a precomputed cost `Geometry` (min == max
+  iterations, a `lax.scan`), the log-domain reference; about 4x slower here.
+Both unroll, so gradients flow through the iterations.
 """
 from __future__ import annotations
 
@@ -17,6 +25,8 @@ from ott.solvers.linear import sinkhorn
 
 EPSILON = 0.01
 N_ITERS = 100
+ABSORB_EVERY = 10
+SOLVERS = ("scaling", "ott")
 
 
 def cosine_cost(x: jax.Array, y: jax.Array) -> jax.Array:
@@ -26,8 +36,13 @@ def cosine_cost(x: jax.Array, y: jax.Array) -> jax.Array:
     return 1.0 - jnp.einsum("td,...sd->...ts", xn, yn)
 
 
-def sinkhorn_plan(cost: jax.Array, *, epsilon: float = EPSILON, n_iters: int = N_ITERS) -> jax.Array:
-    """Entropic OT plan [T, T'] for a cost matrix with uniform marginals (ott-jax, fixed iterations)."""
+def sinkhorn_plan(cost: jax.Array, *, epsilon: float = EPSILON, n_iters: int = N_ITERS,
+                  solver: str = "scaling") -> jax.Array:
+    """Entropic OT plan [T, T'] for a cost matrix with uniform marginals (fixed iterations)."""
+    if solver == "scaling":
+        return _scaling_plan(cost, epsilon, n_iters)
+    if solver != "ott":
+        raise ValueError(f"unknown solver {solver!r}; valid: {', '.join(SOLVERS)}")
     geom = geometry.Geometry(cost_matrix=cost, epsilon=epsilon)
     solver = sinkhorn.Sinkhorn(min_iterations=n_iters, max_iterations=n_iters, inner_iterations=1,
                                threshold=-1.0, implicit_diff=None)  # unrolled: grads through the scan
@@ -35,8 +50,33 @@ def sinkhorn_plan(cost: jax.Array, *, epsilon: float = EPSILON, n_iters: int = N
     return out.matrix
 
 
+def _scaling_plan(cost, eps, n_iters):
+    t, s = cost.shape
+    a, b = jnp.full(t, 1.0 / t), jnp.full(s, 1.0 / s)
+    f = cost.min(1)
+    g = (cost - f[:, None]).min(0)
+
+    def absorb(_, fg):
+        f, g = fg
+        kernel = jnp.exp((f[:, None] + g[None] - cost) / eps)
+
+        def scale(_, uv):
+            u, _v = uv
+            v = b / (kernel.T @ u)
+            return a / (kernel @ v), v
+
+        u, v = jax.lax.fori_loop(0, ABSORB_EVERY, scale, (jnp.ones(t), jnp.ones(s)))
+        return f + eps * jnp.log(u), g + eps * jnp.log(v)
+
+    rounds, rest = divmod(n_iters, ABSORB_EVERY)
+    if rest:
+        raise ValueError(f"n_iters must be a multiple of {ABSORB_EVERY}, got {n_iters}")
+    f, g = jax.lax.fori_loop(0, rounds, absorb, (f, g))
+    return jnp.exp((f[:, None] + g[None] - cost) / eps)
+
+
 def ot_rewards(agent_feats: jax.Array, expert_feats: jax.Array, *, epsilon: float = EPSILON,
-               n_iters: int = N_ITERS):
+               n_iters: int = N_ITERS, solver: str = "scaling"):
     """Per-frame OT rewards of one rollout against the best of N demos.
 
     agent_feats [T, D], expert_feats [N, T', D] (or [T', D]) -> (rewards [T], best_demo int).
@@ -45,7 +85,7 @@ def ot_rewards(agent_feats: jax.Array, expert_feats: jax.Array, *, epsilon: floa
     if expert_feats.ndim == 2:
         expert_feats = expert_feats[None]
     cost = cosine_cost(agent_feats, expert_feats)  # [N, T, T']
-    plans = jax.vmap(lambda c: sinkhorn_plan(c, epsilon=epsilon, n_iters=n_iters))(cost)
+    plans = jax.vmap(lambda c: sinkhorn_plan(c, epsilon=epsilon, n_iters=n_iters, solver=solver))(cost)
     rewards = -jnp.sum(plans * cost, axis=-1)  # [N, T]
     best = jnp.argmax(rewards.sum(-1))
     return rewards[best], best

@@ -23,14 +23,16 @@ def _pot_rewards(x, ys, eps=0.01, iters=100):
 
 @pytest.mark.parametrize("t,tp", [(15, 15), (25, 25), (48, 48), (15, 48), (25, 15)])
 @pytest.mark.parametrize("n", [1, 3])
-def test_matches_pot(t, tp, n):
+@pytest.mark.parametrize("solver", ["scaling", "ott"])
+def test_matches_pot(t, tp, n, solver):
     rng = np.random.default_rng(t * 100 + tp + n)
     x = rng.normal(size=(t, 512)).astype(np.float64)
     base = rng.normal(size=(t, 512))
     ys = [np.asarray([base[int(i * t / tp)] for i in range(tp)]) + rng.normal(scale=1.0 + k, size=(tp, 512))
           for k in range(n)]
     ref, best_ref = _pot_rewards(x, ys)
-    r, best = jax.jit(ot_rewards)(jnp.asarray(x, jnp.float32), jnp.asarray(np.stack(ys), jnp.float32))
+    r, best = jax.jit(lambda a, b: ot_rewards(a, b, solver=solver))(jnp.asarray(x, jnp.float32),
+                                                                     jnp.asarray(np.stack(ys), jnp.float32))
     assert int(best) == best_ref
     np.testing.assert_allclose(np.asarray(r), ref[best_ref], atol=1e-4)
 
@@ -51,3 +53,16 @@ def test_vmap_grad_and_scale():
     assert int(ot_rewards(y[1], y)[1]) == 1
     np.testing.assert_allclose(float(auto_reward_scale(jnp.array([-2.0, -3.0]))), 4.0)
     np.testing.assert_allclose(np.asarray(cosine_cost(y[0], y[0]).diagonal()), 0.0, atol=1e-5)
+
+
+def test_degenerate_rollout_stays_finite():
+    """A rollout stuck on one demo frame (all mass wants one column): no overflow, same as ott."""
+    rng = np.random.default_rng(1)
+    y = jnp.asarray(rng.normal(size=(2, 25, 64)), jnp.float32)
+    stuck = y[0, :1] + 0.01 * jnp.asarray(rng.normal(size=(25, 64)), jnp.float32)
+    r, _ = ot_rewards(stuck, y)
+    r_ott, _ = ot_rewards(stuck, y, solver="ott")
+    assert bool(jnp.isfinite(r).all())
+    np.testing.assert_allclose(np.asarray(r), np.asarray(r_ott), atol=1e-4)
+    with pytest.raises(ValueError, match="valid: scaling, ott"):
+        ot_rewards(stuck, y, solver="pot")
