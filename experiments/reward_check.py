@@ -81,7 +81,7 @@ def plot(result, path: str, placement: int = 0) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    ret = np.asarray(result["episode_return"][placement])
+    ret = np.asarray(result["ot_return"][placement])
     succ = np.asarray(result["success"][placement])
     frames = np.asarray(result["frames"][placement])  # [K, F, H, W, C]
     order = np.argsort(-ret)

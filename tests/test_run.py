@@ -133,3 +133,21 @@ def test_nan_is_reported_with_seed_and_round(tmp_path, cache, capsys, monkeypatc
     err = _fails(TINY + ["--out", str(tmp_path / "nan"), "--cache-dir", cache, "--reward", "oracle"], capsys,
                  "non-finite")
     assert "seed 0" in err and "round 0" in err
+
+
+def test_reward_check_method_writes_its_outputs(tmp_path, cache, monkeypatch):
+    """The reward check end to end through the CLI (media included), at one placement."""
+    import functools
+    from experiments import pipeline, reward_check
+    monkeypatch.setattr(pipeline, "make_reward_check",
+                        functools.partial(reward_check.make_reward_check, n_placements=1, n_perturbed=1))
+    out = str(tmp_path / "rc")
+    argv = [a for a in TINY if a != "--skip-reward-check"]
+    res = main(argv[:argv.index("--seeds")] + ["--seeds", "0,"] + argv[argv.index("--seeds") + 2:]
+               + ["--method", "reward-check", "--out", out, "--cache-dir", cache])
+    for name in ("reward_check.json", "reward_check.png"):
+        assert os.path.exists(os.path.join(out, name)), name
+    with open(os.path.join(out, "reward_check.json")) as f:
+        summary = json.load(f)
+    assert set(res) >= {"pairwise_accuracy_mean", "spearman_mean"}
+    assert len(summary["per_seed"]) == 1 and summary["per_seed"][0]["pairs"] >= 0
