@@ -140,9 +140,10 @@ def run_experiment(args, env, demos, eval_placements):
         n = min(args.chunk, cfg.rounds - done_rounds)
         if n not in rounds_fns:
             tc = time.time()
-            rounds_fns[n] = jax.jit(jax.vmap(lambda c, x, n=n: program.rounds(c, x, n))).lower(carry, ctx).compile()
+            run_n = lambda c, x, start, n=n: jax.vmap(lambda c, x: program.rounds(c, x, n, start))(c, x)
+            rounds_fns[n] = jax.jit(run_n).lower(carry, ctx, jnp.int32(0)).compile()
             compile_time += time.time() - tc
-        carry, metrics = rounds_fns[n](carry, ctx)
+        carry, metrics = rounds_fns[n](carry, ctx, jnp.int32(done_rounds))
         metrics = jax.tree.map(np.asarray, metrics)
         bad = np.argwhere(metrics["nonfinite"])
         if len(bad):

@@ -10,7 +10,7 @@ fixed placements, all in parallel, every `eval_every` rounds.
 
 fish_jax never imports envs: the environment comes in as `EnvFns`, pure functions.
 For progress reports and checkpoints the same program is exposed in pieces:
-`program.init(rng, bc_params)` and `program.rounds(carry, n)` (a scan over n rounds);
+`program.init(rng, bc_params)` and `program.rounds(carry, ctx, n, start)` (a scan over n rounds);
 `train(rng)` is init followed by all rounds.
 """
 from __future__ import annotations
@@ -94,7 +94,7 @@ class Carry(NamedTuple):
 class Program(NamedTuple):
     pretrain: Callable  # rng -> (bc_params, bc_losses)
     init: Callable  # (rng, bc_params) -> (carry, context)
-    rounds: Callable  # (carry, context, n) -> (carry, metrics stacked over n rounds)
+    rounds: Callable  # (carry, context, n, start=0) -> (carry, metrics stacked over n rounds)
     evaluate: Callable  # (context, actor_params | None, placements, with_frames=False) -> dict
     train: Callable  # rng -> (final carry, metrics)
 
@@ -190,7 +190,14 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                       jnp.zeros((), jnp.int32))
         return carry, ctx
 
-    def one_round(ctx, c: Carry):
+    def updates_allowed(r):
+        """Updates in round r: one per `frames_per_update` frames after the seed frames."""
+        target = lambda frames: jnp.maximum((frames - config.seed_frames) // config.frames_per_update, 0)
+        return jnp.clip(target((r + 1) * P * T) - target(r * P * T), 0, updates_per_round)
+
+    def one_round(ctx, c: Carry, r):
+        # r (the round index) comes unbatched from the scan, so under vmap over seeds the
+        # per-update gate and the evaluation gate stay real branches, not selects.
         rng, k_place, k_roll, k_upd = jax.random.split(c.rng, 4)
         placements = env_fns.sample_placements(k_place, P)
         ep = rollout(ctx, c.agent.actor, placements, k_roll)
@@ -199,8 +206,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         scale = jnp.where(c.round == 0, auto_reward_scale(returns, config.reward_scale_target), c.reward_scale)
         replay = replay_add(c.replay, ep["z"], ep["a_b"], ep["a_r"], rewards)
         frames = c.frames + P * T
-        allowed = jnp.clip((frames - config.seed_frames) // config.frames_per_update - c.updates,
-                           0, updates_per_round)
+        allowed = updates_allowed(r)
 
         def upd(agent, xs):
             i, key = xs
@@ -215,7 +221,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
 
         agent, losses = jax.lax.scan(upd, c.agent, (jnp.arange(updates_per_round),
                                                     jax.random.split(k_upd, updates_per_round)))
-        do_eval = (c.round + 1) % config.eval_every == 0
+        do_eval = (r + 1) % config.eval_every == 0
         ev = jax.lax.cond(do_eval, lambda: evaluate(ctx, agent.actor, eval_placements),
                           lambda: jax.tree.map(lambda x: jnp.full_like(x, jnp.nan),
                                                jax.eval_shape(evaluate, ctx, agent.actor, eval_placements)))
@@ -231,8 +237,9 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                                                     agent.actor, jnp.asarray(True)))}
         return Carry(rng, agent, replay, scale, frames, c.updates + allowed, c.round + 1), metrics
 
-    def rounds(carry, ctx, n: int):
-        return jax.lax.scan(lambda c, _: one_round(ctx, c), carry, None, length=n)
+    def rounds(carry, ctx, n: int, start=0):
+        """n rounds from round index `start` (keep `start` unbatched when vmapping over seeds)."""
+        return jax.lax.scan(lambda c, r: one_round(ctx, c, r), carry, start + jnp.arange(n))
 
     def train(rng):
         k_bc, k_rl = jax.random.split(rng)
