@@ -18,6 +18,7 @@ from fish_jax.ddpg import DDPGConfig
 from fish_jax.train import TrainConfig, make_train
 
 BC_STEPS = {"peg_in_cup": 1000}
+BC_PAD = {}  # random-shift pad per task (default 4, the paper's)
 DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
 
 
@@ -31,6 +32,7 @@ def build_config(args, env) -> TrainConfig:
     return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward, frames=args.frames,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every,
                        bc_steps=args.bc_steps or BC_STEPS.get(env.name, 1000), bc_batch=args.bc_batch,
+                       bc_pad=args.bc_pad if args.bc_pad is not None else BC_PAD.get(env.name, 4),
                        seed_frames=args.seed_frames,
                        ddpg=DDPG_DEFAULTS.replace(hidden=args.ddpg_hidden, batch_size=args.ddpg_batch))
 
@@ -46,7 +48,7 @@ def config_record(args, cfg: TrainConfig, demos) -> dict:
 def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     """BC params per seed, from the cache where present (keyed by task, seed, recipe, demos)."""
     digest = common.demos_digest(demos)
-    paths = [os.path.join(cache_dir, env.name, f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_{digest}")
+    paths = [os.path.join(cache_dir, env.name, f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_pad{cfg.bc_pad}_{digest}")
              for s in seeds]
     missing = [i for i, p in enumerate(paths) if not os.path.exists(p)]
     like = jax.eval_shape(program.pretrain, k_bc[0])

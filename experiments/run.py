@@ -31,6 +31,7 @@ def parse_args(argv=None):
     p.add_argument("--reward", default="ot", choices=("ot", "oracle"), help="OT reward or privileged dense reward")
     p.add_argument("--bc-steps", type=int, default=None, help="BC pretraining steps (default: per task)")
     p.add_argument("--bc-batch", type=int, default=32, help="BC batch size")
+    p.add_argument("--bc-pad", type=int, default=None, help="BC random-shift pad in pixels (default: per task)")
     p.add_argument("--seed-frames", type=int, default=260, help="online frames before the first update")
     p.add_argument("--ddpg-hidden", type=int, default=1024, help="actor/critic hidden width")
     p.add_argument("--ddpg-batch", type=int, default=256, help="DDPG batch size")
@@ -58,6 +59,8 @@ def parse_args(argv=None):
                 "a single seed s is written 's,')")
     if args.resume and args.overwrite:
         p.error("--resume and --overwrite exclude each other")
+    if args.bc_pad is not None and args.bc_pad < 0:
+        p.error("--bc-pad must be >= 0")
     for name in ("frames", "parallel_envs", "eval_every", "chunk", "bc_batch", "ddpg_hidden", "ddpg_batch"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")

@@ -63,6 +63,7 @@ class TrainConfig:
     bc_batch: int = struct.field(pytree_node=False, default=32)  # the CLI default too
     knn_k: int = struct.field(pytree_node=False, default=5)
     feature_dim: int = struct.field(pytree_node=False, default=512)
+    bc_pad: int = struct.field(pytree_node=False, default=4)  # random-shift augmentation, pixels
     bc_lr: float = 1e-4
     reward_scale_target: float = 10.0
     ddpg: ddpg.DDPGConfig = ddpg.DDPGConfig()
@@ -117,7 +118,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
 
     def pretrain(rng):
         return pretrain_bc(rng, model, demo_pixels, demo_actions, steps=config.bc_steps,
-                           batch_size=config.bc_batch, lr=config.bc_lr)
+                           batch_size=config.bc_batch, lr=config.bc_lr, pad=config.bc_pad)
 
     def encode(bc_params, pixels):
         lead = pixels.shape[:-3]

@@ -1,0 +1,94 @@
+"""Development sweeps on *validation* placements (never the fixed evaluation set).
+
+    python -m experiments.sweep --seeds 0,1 --reward oracle ddpg.actor_lr=1e-5 ddpg.std=0.3
+
+Loads the cached phase-1 encoders (runs BC if missing), trains FISH with the given
+overrides of `TrainConfig` / `DDPGConfig` fields and prints per-round metrics, with the
+periodic evaluation on 20 placements drawn uniformly from the task's region by a fixed
+generator (seed 2027), disjoint in purpose from `env.eval_placements` and from any
+"fresh" set used for reporting.  Recipe choices are made here, then reported with
+`experiments.run` on the fixed set.
+"""
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import os
+import time
+
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+
+VALIDATION_SEED = 2027
+
+
+def validation_placements(env, n=20):
+    import numpy as np
+    rng = np.random.default_rng(VALIDATION_SEED)
+    return rng.uniform(env.task.placement_low, env.task.placement_high, (n, len(env.task.placement_low)))
+
+
+def _parse_value(s):
+    try:
+        return ast.literal_eval(s)
+    except (ValueError, SyntaxError):
+        return s
+
+
+def main(argv=None):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    import envs
+    from experiments import common, pipeline
+    from fish_jax.train import TrainConfig, make_train
+
+    p = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--task", default="peg_in_cup")
+    p.add_argument("--seeds", default="0,1")
+    p.add_argument("--reward", default="ot", choices=("ot", "oracle"))
+    p.add_argument("--frames", type=int, default=2000)
+    p.add_argument("--log", default=None, help="append a JSON line with the result here")
+    p.add_argument("overrides", nargs="*", help="field=value or ddpg.field=value")
+    args = p.parse_args(argv)
+    env = envs.make(args.task)
+    demos = common.get_demos(env)
+    seeds = [int(s) for s in args.seeds.split(",") if s]
+    ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}
+    top_over = {k: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if not k.startswith("ddpg.")}
+    bc_steps = top_over.pop("bc_steps", pipeline.BC_STEPS.get(env.name, 1000))
+    cfg = TrainConfig(method="fish", base=env.task.base_policy, reward=args.reward, frames=args.frames,
+                      bc_steps=bc_steps, ddpg=pipeline.DDPG_DEFAULTS.replace(**ddpg_over)).replace(**top_over)
+    fns = common.env_fns(env)._replace(eval_placements=validation_placements(env))
+    program = make_train(fns, common.as_train_demos(demos), cfg)
+    cfg = cfg.for_env(fns)
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    k_bc, k_rl = jax.vmap(jax.random.split, out_axes=1)(keys)
+    bc_params = pipeline.phase1(program, cfg, env, demos, seeds, k_bc, common.DEFAULT_CACHE)
+    t0 = time.time()
+    carry, ctx = jax.jit(jax.vmap(program.init))(k_rl, bc_params)
+    base = jax.jit(jax.vmap(lambda c: program.evaluate(c, None, jnp.asarray(fns.eval_placements))))(ctx)
+    _, m = jax.jit(jax.vmap(lambda c, x: program.rounds(c, x, cfg.rounds)))(carry, ctx)
+    m = jax.tree.map(np.asarray, m)
+    print(f"{args.overrides} reward={args.reward} seeds={seeds}  base val success "
+          f"{np.asarray(base['success']).mean():.2f}  [{time.time() - t0:.0f} s]")
+    for r in range(cfg.rounds):
+        print(f"  round {r:2d} frames {int(m['frames'][0, r]):5d}  val " +
+              " ".join(f"{v:.2f}" for v in m["eval_success"][:, r]) +
+              f"  train {m['train_success'][:, r].mean():.2f}  offset {m['mean_abs_offset'][:, r].mean():.3f}"
+              f"  eval_offset {m['eval_offset'][:, r].mean():.3f}  return {m['episode_return'][:, r].mean():.3f}"
+              f"  closs {np.nanmean(m['critic_loss'][:, r]):.3f}")
+    final = m["eval_success"][:, -1]
+    last3 = m["eval_success"][:, -3:].mean()
+    print(f"final val success {final.mean():.2f} per seed {final.tolist()}  mean of last 3 rounds {last3:.2f}")
+    if args.log:
+        with open(args.log, "a") as f:
+            f.write(json.dumps({"overrides": args.overrides, "reward": args.reward, "seeds": seeds,
+                                "final": final.tolist(), "last3": float(last3),
+                                "curve": m["eval_success"].mean(0).tolist()}) + "\n")
+
+
+if __name__ == "__main__":
+    main()
