@@ -218,6 +218,64 @@ def bench_seeds(quick: bool) -> dict:
     return res
 
 
+def bench_round(quick: bool) -> dict:
+    """Where one online round's time goes (one seed, default sizes): each piece jitted apart."""
+    import envs
+    from experiments import common
+    from fish_jax import ddpg
+    from fish_jax.bc import BCPolicy
+    from fish_jax.ot import ot_rewards
+    from fish_jax.replay import replay_add, replay_init, replay_sample
+    from fish_jax.train import TrainConfig, make_train
+    env = envs.make("peg_in_cup")
+    demos = common.get_demos(env)
+    fns = common.env_fns(env)
+    dcfg = ddpg.DDPGConfig(hidden=256 if quick else 1024, batch_size=64 if quick else 256)
+    cfg = TrainConfig(bc_steps=1, bc_batch=8, parallel_envs=4 if quick else 10, ddpg=dcfg).for_env(fns)
+    program = make_train(fns, common.as_train_demos(demos), cfg)
+    P, T, A, D = cfg.parallel_envs, env.episode_length, env.action_size, cfg.feature_dim
+    n_upd = cfg.episode_frames // cfg.frames_per_update
+    reps = 2 if quick else 5
+    bc = jax.jit(program.pretrain)(jax.random.PRNGKey(0))[0]
+    carry, ctx = jax.jit(program.init)(jax.random.PRNGKey(1), bc)
+    placements = env.sample_placements(jax.random.PRNGKey(2), P)
+    res = {"parallel_envs": P, "episode_length": T, "updates_per_round": n_upd, "ms": {}}
+
+    rollout = jax.jit(lambda c, a: program.evaluate(c, a, placements)["success"])
+    jax.block_until_ready(rollout(ctx, carry.agent.actor))
+    res["ms"]["rollout (physics + render + encode + base + actor)"] = _per(
+        timed(lambda: jax.block_until_ready(rollout(ctx, carry.agent.actor)), reps), 1)
+    frames = jnp.zeros((P * (T + 1), env.image_size, env.image_size, 3), jnp.uint8)
+    model = BCPolicy(action_dim=A, feature_dim=D)
+    enc = jax.jit(lambda f: model.apply(bc, f, method=BCPolicy.encode))
+    jax.block_until_ready(enc(frames))
+    res["ms"]["encode P x (T+1) frames (inside the rollout)"] = _per(
+        timed(lambda: jax.block_until_ready(enc(frames)), reps), 1)
+    feats = jax.random.normal(jax.random.PRNGKey(3), (P, T + 1, D))
+    ot = jax.jit(jax.vmap(lambda z: ot_rewards(z, ctx["demo_feats"])[0]))
+    jax.block_until_ready(ot(feats))
+    res["ms"]["OT rewards, P episodes"] = _per(timed(lambda: jax.block_until_ready(ot(feats)), reps), 1)
+    buf = replay_add(replay_init(P, T, D, A), feats, jnp.zeros((P, T + 1, A)), jnp.zeros((P, T, A)),
+                     jnp.zeros((P, T)))
+    mask = jnp.asarray(env.guide_mask, jnp.float32)
+
+    def updates(agent, key):
+        def one(a, k):
+            ka, kb = jax.random.split(k)
+            return ddpg.update(dcfg, a, replay_sample(buf, ka, dcfg.batch_size, dcfg.n_step, dcfg.gamma), mask, kb)[0], None
+        return jax.lax.scan(one, agent, jax.random.split(key, n_upd))[0].updates
+
+    upd = jax.jit(updates)
+    jax.block_until_ready(upd(carry.agent, jax.random.PRNGKey(4)))
+    res["ms"][f"{n_upd} DDPG updates (batch {dcfg.batch_size}, width {dcfg.hidden})"] = _per(
+        timed(lambda: jax.block_until_ready(upd(carry.agent, jax.random.PRNGKey(4))), reps), 1)
+    ev = jax.jit(lambda c, a: program.evaluate(c, a, jnp.asarray(env.eval_placements))["success"])
+    jax.block_until_ready(ev(ctx, carry.agent.actor))
+    res["ms"][f"evaluation ({len(env.eval_placements)} placements)"] = _per(
+        timed(lambda: jax.block_until_ready(ev(ctx, carry.agent.actor)), reps), 1)
+    return res
+
+
 def machine_info() -> dict:
     info = {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count(),
             "jax": jax.__version__}
@@ -281,13 +339,19 @@ def markdown(results: dict) -> str:
             L.append(f"| {k} | {row['vmapped_s']['median']:.2f} | {row['sequential_s']['median']:.2f} | "
                      f"{row['ratio_vmapped_over_sequential']:.2f} |")
         L += ["", f"Compile (single seed): {s['compile_single_s']:.1f} s, not counted.", ""]
+    rd = results.get("round")
+    if rd:
+        L += [f"## One online round, one seed (P = {rd['parallel_envs']}, T = {rd['episode_length']}), "
+              "each piece jitted apart, ms", "", "| piece | ms |", "|---|---|"]
+        L += [f"| {k} | {fmt(v)} |" for k, v in rd["ms"].items()]
+        L.append("")
     return "\n".join(L) + "\n"
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__)
     p.add_argument("--quick", action="store_true", help="small sizes (for the test suite)")
-    p.add_argument("--only", default=None, help="comma list of: render,env,ot,encoder,seeds")
+    p.add_argument("--only", default=None, help="comma list of: render,env,ot,encoder,seeds,round")
     p.add_argument("--out", default=None, help="directory for the JSON and markdown (default: repo root)")
     p.add_argument("--e2e", action="store_true", help="FISH end to end (5 seeds) instead of 1-5")
     args = p.parse_args(argv)
@@ -303,10 +367,11 @@ def main(argv=None):
             json.dump(res, f, indent=2)
         print(json.dumps(res["timing_s"], indent=1))
         return res
-    names = ["render", "env", "ot", "encoder", "seeds"]
+    names = ["render", "env", "ot", "encoder", "seeds", "round"]
     if args.only:
         names = [n for n in args.only.split(",") if n]
-    fns = {"render": bench_render, "env": bench_env, "ot": bench_ot, "encoder": bench_encoder, "seeds": bench_seeds}
+    fns = {"render": bench_render, "env": bench_env, "ot": bench_ot, "encoder": bench_encoder, "seeds": bench_seeds,
+           "round": bench_round}
     results = {"machine": machine_info(), "quick": args.quick}
     tag = "_quick" if args.quick else ""
     for n in names:

@@ -17,8 +17,8 @@ from experiments.reward_check import make_reward_check, plot as plot_reward_chec
 from fish_jax.ddpg import DDPGConfig
 from fish_jax.train import TrainConfig, make_train
 
-BC_STEPS = {"peg_in_cup": 1000}
-BC_PAD = {}  # random-shift pad per task (default 4, the paper's)
+BC_STEPS = {"peg_in_cup": 1500}
+BC_PAD = {"peg_in_cup": 20}  # random-shift pad per task (default 4, the paper's); see ARCHITECTURE.md
 DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
 
 

@@ -59,8 +59,9 @@ def main(argv=None):
     ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}
     top_over = {k: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if not k.startswith("ddpg.")}
     bc_steps = top_over.pop("bc_steps", pipeline.BC_STEPS.get(env.name, 1000))
+    bc_pad = top_over.pop("bc_pad", pipeline.BC_PAD.get(env.name, 4))
     cfg = TrainConfig(method="fish", base=env.task.base_policy, reward=args.reward, frames=args.frames,
-                      bc_steps=bc_steps, ddpg=pipeline.DDPG_DEFAULTS.replace(**ddpg_over)).replace(**top_over)
+                      bc_steps=bc_steps, bc_pad=bc_pad, ddpg=pipeline.DDPG_DEFAULTS.replace(**ddpg_over)).replace(**top_over)
     fns = common.env_fns(env)._replace(eval_placements=validation_placements(env))
     program = make_train(fns, common.as_train_demos(demos), cfg)
     cfg = cfg.for_env(fns)
