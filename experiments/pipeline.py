@@ -33,7 +33,7 @@ def build_config(args, env) -> TrainConfig:
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every,
                        bc_steps=args.bc_steps or BC_STEPS.get(env.name, 1000), bc_batch=args.bc_batch,
                        bc_pad=args.bc_pad if args.bc_pad is not None else BC_PAD.get(env.name, 4),
-                       seed_frames=args.seed_frames,
+                       seed_frames=args.seed_frames, schedule=args.schedule,
                        ddpg=DDPG_DEFAULTS.replace(hidden=args.ddpg_hidden, batch_size=args.ddpg_batch))
 
 

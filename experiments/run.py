@@ -33,6 +33,9 @@ def parse_args(argv=None):
     p.add_argument("--bc-batch", type=int, default=32, help="BC batch size")
     p.add_argument("--bc-pad", type=int, default=None, help="BC random-shift pad in pixels (default: per task)")
     p.add_argument("--seed-frames", type=int, default=260, help="online frames before the first update")
+    p.add_argument("--schedule", default="rounds", choices=("rounds", "interleaved"),
+                   help="updates after each round of P episodes, or during them (with --parallel-envs 1: "
+                        "an update every 2 steps inside the episode, the authors' schedule)")
     p.add_argument("--ddpg-hidden", type=int, default=1024, help="actor/critic hidden width")
     p.add_argument("--ddpg-batch", type=int, default=256, help="DDPG batch size")
     p.add_argument("--chunk", type=int, default=2, help="rounds per compiled chunk (progress + checkpoint)")
@@ -98,6 +101,9 @@ def main(argv=None):
 
     import envs
     env = envs.make(args.task)
+    if args.schedule == "interleaved" and args.seed_frames < args.parallel_envs * env.episode_length:
+        fail(f"--schedule interleaved needs --seed-frames >= one round's frames "
+             f"({args.parallel_envs} x {env.episode_length}): the reward scale is set from the first round")
     eval_placements = None if args.eval_placements is None else load_placements(args.eval_placements, env)
 
     from experiments import common

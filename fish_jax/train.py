@@ -28,6 +28,7 @@ from fish_jax.ot import auto_reward_scale, ot_rewards
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
 METHODS = ("fish", "openloop", "vinn", "bc")
+SCHEDULES = ("rounds", "interleaved")
 
 
 class EnvFns(NamedTuple):
@@ -58,6 +59,10 @@ class TrainConfig:
     parallel_envs: int = struct.field(pytree_node=False, default=10)
     seed_frames: int = struct.field(pytree_node=False, default=260)
     frames_per_update: int = struct.field(pytree_node=False, default=2)
+    # "rounds": a round's updates run after its P episodes; "interleaved": during the
+    # episodes, after every env step that completes `frames_per_update` frames (with
+    # P = 1 this is the authors' schedule: an update every 2 steps inside the episode).
+    schedule: str = struct.field(pytree_node=False, default="rounds")
     eval_every: int = struct.field(pytree_node=False, default=1)  # rounds
     bc_steps: int = struct.field(pytree_node=False, default=1000)
     bc_batch: int = struct.field(pytree_node=False, default=32)  # the CLI default too
@@ -105,6 +110,12 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ValueError(f"unknown method {config.method!r}; valid: {', '.join(METHODS)}")
     if config.reward not in ("ot", "oracle"):
         raise ValueError(f"unknown reward {config.reward!r}; valid: ot, oracle")
+    if config.schedule not in SCHEDULES:
+        raise ValueError(f"unknown schedule {config.schedule!r}; valid: {', '.join(SCHEDULES)}")
+    if config.schedule == "interleaved" and config.method == "fish" and \
+            config.seed_frames < config.parallel_envs * env_fns.episode_length:
+        raise ValueError("the interleaved schedule needs seed_frames >= one round's frames "
+                         "(the reward scale is set from the first round's returns)")
     config = config.for_env(env_fns)
     T, A, P = int(env_fns.episode_length), int(env_fns.action_size), config.parallel_envs
     mask = jnp.asarray(env_fns.guide_mask, jnp.float32)
@@ -137,8 +148,13 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
             return base_lib.openloop_action(demo_actions[demo_idx], t)
         return model.apply(ctx["bc"], z, method=BCPolicy.act_from_features)
 
-    def rollout(ctx, actor_params, placements, rng, with_frames=False):
-        """P episodes in parallel -> dict of z [P,T+1,D], a_b [P,T+1,A], a_r [P,T,A], ..."""
+    def rollout(ctx, actor_params, placements, rng, with_frames=False, learner=None):
+        """P episodes in parallel -> dict of z [P,T+1,D], a_b [P,T+1,A], a_r [P,T,A], ...
+
+        `learner` = (state, learn_step) runs state = learn_step(state, t) after every env
+        step and acts with the latest actor, state[0].actor (the interleaved schedule); the
+        final state is returned under "agent".
+        """
         n = placements.shape[0]
         states = jax.vmap(env_fns.reset, in_axes=(None, 0))(jax.random.PRNGKey(0), placements)
         z0 = encode(ctx["bc"], jax.vmap(env_fns.obs)(states))
@@ -146,21 +162,26 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         bases = jax.vmap(base_action, in_axes=(None, 0, None, 0))
 
         def step(carry, t):
-            states, z, key = carry
+            states, z, key, agent = carry
             key, k = jax.random.split(key)
             a_b = bases(ctx, z, t, demo_idx)
-            if actor_params is None:
+            actor = actor_params if learner is None else agent[0].actor
+            if actor is None:
                 a_r, a = jnp.zeros_like(a_b), a_b
             else:
-                a_r, a = ddpg.act(dcfg, actor_params, z, a_b, mask, None if rng is None else k)
+                a_r, a = ddpg.act(dcfg, actor, z, a_b, mask, None if rng is None else k)
             states = jax.vmap(env_fns.step)(states, a)
             z_next = encode(ctx["bc"], jax.vmap(env_fns.obs)(states))
             dense = jax.vmap(env_fns.dense_reward)(states)
-            return (states, z_next, key), (z, a_b, a_r, dense, jax.vmap(env_fns.obs)(states) if with_frames else None)
+            if learner is not None:
+                agent = learner[1](agent, t)
+            return (states, z_next, key, agent), (z, a_b, a_r, dense, jax.vmap(env_fns.obs)(states) if with_frames else None)
 
         key = jax.random.PRNGKey(0) if rng is None else rng
         obs0 = jax.vmap(env_fns.obs)(states) if with_frames else None
-        (states, z_last, _), (zs, a_bs, a_rs, dense, obs) = jax.lax.scan(step, (states, z0, key), jnp.arange(T))
+        agent0 = None if learner is None else learner[0]
+        (states, z_last, _, agent), (zs, a_bs, a_rs, dense, obs) = jax.lax.scan(
+            step, (states, z0, key, agent0), jnp.arange(T))
         a_b_last = bases(ctx, z_last, jnp.asarray(T), demo_idx)
         tr = lambda x: jnp.swapaxes(x, 0, 1)
         frames = jnp.concatenate([obs0[:, None], tr(obs)], 1) if with_frames else None
@@ -168,7 +189,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                 "a_b": jnp.concatenate([tr(a_bs), a_b_last[:, None]], 1),
                 "a_r": tr(a_rs), "dense": tr(dense),
                 "success": jax.vmap(env_fns.success)(states).astype(jnp.float32),
-                **({"frames": frames} if with_frames else {})}
+                **({"frames": frames} if with_frames else {}), **({"agent": agent} if learner is not None else {})}
 
     def episode_rewards(ctx, ep):
         if config.reward == "oracle":
@@ -201,27 +222,52 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         # per-update gate and the evaluation gate stay real branches, not selects.
         rng, k_place, k_roll, k_upd = jax.random.split(c.rng, 4)
         placements = env_fns.sample_placements(k_place, P)
-        ep = rollout(ctx, c.agent.actor, placements, k_roll)
+        allowed = updates_allowed(r)
+        upd_keys = jax.random.split(k_upd, updates_per_round)
+
+        def gated_update(agent, slot, replay, scale):
+            # Update slots run in order; the first `updates_per_round - allowed` of a round
+            # are the ones that fall before the seed frames.  slot and allowed are unbatched.
+            def do(a):
+                ka, kb = jax.random.split(upd_keys[slot])
+                batch = replay_sample(replay, ka, dcfg.batch_size, dcfg.n_step, dcfg.gamma, scale)
+                a2, m = ddpg.update(dcfg, a, batch, mask, kb)
+                return a2, m["critic_loss"]
+
+            return jax.lax.cond(slot >= updates_per_round - allowed, do, lambda a: (a, jnp.nan), agent)
+
+        if config.schedule == "interleaved":
+            per_step = -(-P // config.frames_per_update)
+
+            def learn_step(learner, t):
+                # the slots due once step t's P frames are in: floor((t+1) P / fpu) in all
+                first, last = (t * P) // config.frames_per_update, ((t + 1) * P) // config.frames_per_update
+
+                def one(lr, j):
+                    agent, losses = lr
+                    slot = first + j
+
+                    def run(a):
+                        a, loss = gated_update(a, slot, c.replay, c.reward_scale)
+                        return a, losses.at[slot].set(loss)
+
+                    return jax.lax.cond(slot < last, run, lambda a: (a, losses), agent), None
+
+                return jax.lax.scan(one, learner, jnp.arange(per_step))[0]
+
+            ep = rollout(ctx, c.agent.actor, placements, k_roll,
+                         learner=((c.agent, jnp.full(updates_per_round, jnp.nan)), learn_step))
+            agent, losses = ep.pop("agent")
+        else:
+            ep = rollout(ctx, c.agent.actor, placements, k_roll)
         rewards = episode_rewards(ctx, ep)
         returns = rewards.sum(-1)
         scale = jnp.where(c.round == 0, auto_reward_scale(returns, config.reward_scale_target), c.reward_scale)
         replay = replay_add(c.replay, ep["z"], ep["a_b"], ep["a_r"], rewards)
         frames = c.frames + P * T
-        allowed = updates_allowed(r)
-
-        def upd(agent, xs):
-            i, key = xs
-            ka, kb = jax.random.split(key)
-
-            def do(a):
-                batch = replay_sample(replay, ka, dcfg.batch_size, dcfg.n_step, dcfg.gamma, scale)
-                a2, m = ddpg.update(dcfg, a, batch, mask, kb)
-                return a2, m["critic_loss"]
-
-            return jax.lax.cond(i < allowed, do, lambda a: (a, jnp.nan), agent)
-
-        agent, losses = jax.lax.scan(upd, c.agent, (jnp.arange(updates_per_round),
-                                                    jax.random.split(k_upd, updates_per_round)))
+        if config.schedule == "rounds":
+            agent, losses = jax.lax.scan(lambda a, slot: gated_update(a, slot, replay, scale), c.agent,
+                                         jnp.arange(updates_per_round))
         do_eval = (r + 1) % config.eval_every == 0
         ev = jax.lax.cond(do_eval, lambda: evaluate(ctx, agent.actor, eval_placements),
                           lambda: jax.tree.map(lambda x: jnp.full_like(x, jnp.nan),

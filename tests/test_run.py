@@ -152,3 +152,16 @@ def test_reward_check_method_writes_its_outputs(tmp_path, cache, monkeypatch):
         summary = json.load(f)
     assert set(res) >= {"pairwise_accuracy_mean", "spearman_mean"}
     assert len(summary["per_seed"]) == 1 and summary["per_seed"][0]["pairs"] >= 0
+
+
+def test_interleaved_schedule(tmp_path, cache, capsys):
+    """--parallel-envs 1 --schedule interleaved: updates run inside the episode, same count."""
+    argv = [a for a in TINY]
+    argv[argv.index("--parallel-envs") + 1] = "1"
+    out = str(tmp_path / "inter")
+    main(argv + ["--schedule", "interleaved", "--out", out, "--cache-dir", cache, "--no-media"])
+    h = _history(out)
+    assert len(h) == 4 and [r["updates"][0] for r in h] == [0, 0, 10, 20]
+    assert all(np.isfinite(r["critic_loss"][0]) for r in h[2:])
+    _fails(argv + ["--schedule", "interleaved", "--seed-frames", "10", "--out", str(tmp_path / "x")], capsys,
+           "--seed-frames")
