@@ -361,7 +361,9 @@ def main(argv=None):
     if args.e2e:
         from experiments.run import main as run_main
         t0 = time.time()
-        res = run_main(["--out", os.path.join(out, "runs", "bench-e2e"), "--overwrite"])
+        import tempfile
+        with tempfile.TemporaryDirectory() as cold_cache:  # end to end = demos and BC included
+            res = run_main(["--out", os.path.join(out, "runs", "bench-e2e"), "--overwrite", "--cache-dir", cold_cache])
         res["wall_s"] = time.time() - t0
         with open(os.path.join(out, "bench_e2e.json"), "w") as f:
             json.dump(res, f, indent=2)
