@@ -263,7 +263,9 @@ def bench_round(quick: bool) -> dict:
         def one(a, k):
             ka, kb = jax.random.split(k)
             return ddpg.update(dcfg, a, replay_sample(buf, ka, dcfg.batch_size, dcfg.n_step, dcfg.gamma), mask, kb)[0], None
-        return jax.lax.scan(one, agent, jax.random.split(key, n_upd))[0].updates
+        out = jax.lax.scan(one, agent, jax.random.split(key, n_upd))[0]
+        # depend on every parameter, or XLA drops the updates as dead code
+        return sum(jnp.sum(x) for x in jax.tree.leaves((out.actor, out.critic)))
 
     upd = jax.jit(updates)
     jax.block_until_ready(upd(carry.agent, jax.random.PRNGKey(4)))
