@@ -201,16 +201,15 @@ def bench_seeds(quick: bool) -> dict:
     res = {"frames_per_seed": frames, "parallel_envs": p_envs, "note": "online phase only (BC excluded)", "by_S": {}}
     one = jax.jit(lambda k, bc: program.rounds(*program.init(k, bc), n_rounds)[1]["episode_return"])
     tc = time.perf_counter()
-    one.lower(jax.random.PRNGKey(0), bc1).compile()
+    one_c = one.lower(jax.random.PRNGKey(0), bc1).compile()
     res["compile_single_s"] = time.perf_counter() - tc
-    for s in ((1, 2) if quick else (1, 4, 8)):
+    for s in ((2,) if quick else (1, 4, 8)):
         keys = jax.random.split(jax.random.PRNGKey(1), s)
         bcs = jax.tree.map(lambda x: jnp.stack([x] * s), bc1)
         many = jax.jit(jax.vmap(lambda k, bc: program.rounds(*program.init(k, bc), n_rounds)[1]["episode_return"]))
         tc = time.perf_counter()
         many_c = many.lower(keys, bcs).compile()
         compile_s = time.perf_counter() - tc
-        one_c = one.lower(keys[0], bc1).compile()
         t_v = timed(lambda: jax.block_until_ready(many_c(keys, bcs)), 1, warmup=0)
         t_s = timed(lambda: [jax.block_until_ready(one_c(k, bc1)) for k in keys], 1, warmup=0)
         res["by_S"][str(s)] = {"vmapped_s": t_v, "sequential_s": t_s, "compile_vmapped_s": compile_s,
