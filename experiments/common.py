@@ -37,6 +37,13 @@ def get_demos(env: Env, path: str | None = None, cache_dir: str = DEFAULT_CACHE)
     return demos
 
 
+def seed_keys(seeds):
+    """Per-seed PRNG keys and their (phase-1, phase-2) halves; the BC cache depends on this."""
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    k_bc, k_rl = jax.vmap(jax.random.split, out_axes=1)(keys)
+    return keys, k_bc, k_rl
+
+
 def as_train_demos(demos) -> Demos:
     return Demos(pixels=jnp.asarray(demos.pixels), actions=jnp.asarray(demos.actions))
 

@@ -93,8 +93,7 @@ def run_experiment(args, env, demos, eval_placements):
     program = make_train(fns, common.as_train_demos(demos), cfg)
     cfg = cfg.for_env(fns)
     seeds = args.seed_list
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    k_bc, k_rl = jax.vmap(jax.random.split, out_axes=1)(keys)
+    keys, k_bc, k_rl = common.seed_keys(seeds)
     out = args.out
     os.makedirs(out, exist_ok=True)
     record = config_record(args, cfg, demos)

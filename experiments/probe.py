@@ -16,7 +16,7 @@ import os
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
 
 
-def _ridge_rmse(x_tr, y_tr, x_te, y_te, lam):
+def _ridge_squared_errors(x_tr, y_tr, x_te, y_te, lam):
     import numpy as np
     xm, ym = x_tr.mean(0), y_tr.mean(0)
     a = x_tr - xm
@@ -47,7 +47,7 @@ def main(argv=None):
     fns = common.env_fns(env)
     cfg = TrainConfig(bc_steps=args.bc_steps, bc_pad=args.bc_pad).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
-    k_bc = jax.random.split(jax.random.PRNGKey(args.seed))[0][None]
+    _, k_bc, _ = common.seed_keys([args.seed])
     bc = jax.tree.map(lambda x: x[0], pipeline.phase1(program, cfg, env, demos, [args.seed], k_bc,
                                                       common.DEFAULT_CACHE))
     model = BCPolicy(env.action_size, cfg.feature_dim)
@@ -68,7 +68,7 @@ def main(argv=None):
     z = jax.jit(lambda o: model.apply(bc, o.reshape((-1,) + o.shape[-3:]), method=BCPolicy.encode))(obs)
     z, rel = np.asarray(z).reshape(n, t, -1), np.asarray(rel)
     tr = int(n * 0.75)
-    sq = _ridge_rmse(z[:tr].reshape(tr * t, -1), rel[:tr].reshape(tr * t, 2),
+    sq = _ridge_squared_errors(z[:tr].reshape(tr * t, -1), rel[:tr].reshape(tr * t, 2),
                        z[tr:].reshape(-1, z.shape[-1]), rel[tr:].reshape(-1, 2), 1.0)
     per_t = np.sqrt(sq.reshape(n - tr, t).mean(0))
     pooled = float(np.sqrt(sq.mean()))
