@@ -161,6 +161,9 @@ class PegInCup(Task):
         return jnp.clip(jnp.concatenate([xy, z[None]]) / self.step_size, -1.0, 1.0)
 
     def dense_reward(self, mjx_model, data, placement):
-        """Minus the distance from the tip to a point inside the cup (privileged)."""
-        goal = jnp.concatenate([placement, jnp.array([INSERT_HEIGHT])])
-        return -jnp.linalg.norm(tip_position(data) - goal)
+        """Minus the tip's horizontal distance to the cup's axis plus its height above the
+        insertion depth (privileged).  Split rather than Euclidean so that a horizontal
+        error costs the same at approach height as at the rim: with one 3-d norm, a 2 cm
+        miss 8.5 cm above the goal costs 2 mm and the reward barely says where the cup is."""
+        tip = tip_position(data)
+        return -(jnp.linalg.norm(tip[:2] - placement) + jnp.abs(tip[2] - INSERT_HEIGHT))
