@@ -28,6 +28,11 @@ class DDPGConfig:
     gamma: float = 0.99
     std: float = 0.1
     std_clip: float = 0.3
+    # Exploration noise is AR(1) along the episode: eps_t = rho eps_{t-1} + sqrt(1-rho^2) xi_t
+    # (unit marginal variance, scaled by std).  0 is the paper's i.i.d. noise; near 1 the
+    # offset noise persists, so with delta-position actions it moves the end effector by
+    # centimetres instead of a random walk of millimetres.
+    noise_corr: float = 0.0
     critic_warmup: int = 0
     actor_delay: int = 1
     hidden: int = struct.field(pytree_node=False, default=1024)
@@ -104,13 +109,24 @@ def explore_noise(rng, shape, std, clip):
     return jnp.clip(std * jax.random.normal(rng, shape), -clip, clip)
 
 
-def act(config: DDPGConfig, actor_params, z, a_b, mask, rng=None, std=None):
-    """(a_r, executed action).  rng=None gives the deterministic (evaluation) policy."""
+def correlated_noise(rng, prev_eps, rho):
+    """Next state of unit-variance AR(1) noise (rho = 0: i.i.d. normal draws)."""
+    return rho * prev_eps + jnp.sqrt(1.0 - rho ** 2) * jax.random.normal(rng, prev_eps.shape)
+
+
+def act(config: DDPGConfig, actor_params, z, a_b, mask, rng=None, std=None, eps=None):
+    """(a_r, executed action).  rng=None gives the deterministic (evaluation) policy.
+
+    eps (unit-variance noise of a_r's shape) replaces the i.i.d. draw from rng when given,
+    e.g. the state of `correlated_noise` along an episode.
+    """
     actor, _ = networks(config, a_b.shape[-1])
     a_r = actor.apply(actor_params, z, a_b)
-    if rng is not None:
+    if rng is not None or eps is not None:
         s = config.std if std is None else std
-        a_r = jnp.clip(a_r + explore_noise(rng, a_r.shape, s, config.std_clip), -1.0, 1.0)
+        if eps is None:
+            eps = jax.random.normal(rng, a_r.shape)
+        a_r = jnp.clip(a_r + jnp.clip(s * eps, -config.std_clip, config.std_clip), -1.0, 1.0)
     a_r = a_r * mask
     return a_r, jnp.clip(a_b + config.offset_scale * a_r, -1.0, 1.0)
 

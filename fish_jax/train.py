@@ -162,26 +162,29 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         bases = jax.vmap(base_action, in_axes=(None, 0, None, 0))
 
         def step(carry, t):
-            states, z, key, agent = carry
+            states, z, key, agent, eps = carry
             key, k = jax.random.split(key)
             a_b = bases(ctx, z, t, demo_idx)
             actor = actor_params if learner is None else agent[0].actor
+            if rng is not None:
+                eps = ddpg.correlated_noise(k, eps, dcfg.noise_corr)
             if actor is None:
                 a_r, a = jnp.zeros_like(a_b), a_b
             else:
-                a_r, a = ddpg.act(dcfg, actor, z, a_b, mask, None if rng is None else k)
+                a_r, a = ddpg.act(dcfg, actor, z, a_b, mask, eps=None if rng is None else eps)
             states = jax.vmap(env_fns.step)(states, a)
             z_next = encode(ctx["bc"], jax.vmap(env_fns.obs)(states))
             dense = jax.vmap(env_fns.dense_reward)(states)
             if learner is not None:
                 agent = learner[1](agent, t)
-            return (states, z_next, key, agent), (z, a_b, a_r, dense, jax.vmap(env_fns.obs)(states) if with_frames else None)
+            return (states, z_next, key, agent, eps), (z, a_b, a_r, dense, jax.vmap(env_fns.obs)(states) if with_frames else None)
 
         key = jax.random.PRNGKey(0) if rng is None else rng
         obs0 = jax.vmap(env_fns.obs)(states) if with_frames else None
         agent0 = None if learner is None else learner[0]
-        (states, z_last, _, agent), (zs, a_bs, a_rs, dense, obs) = jax.lax.scan(
-            step, (states, z0, key, agent0), jnp.arange(T))
+        eps0 = jax.random.normal(jax.random.fold_in(key, T), (n, A))  # AR(1) start
+        (states, z_last, _, agent, _), (zs, a_bs, a_rs, dense, obs) = jax.lax.scan(
+            step, (states, z0, key, agent0, eps0), jnp.arange(T))
         a_b_last = bases(ctx, z_last, jnp.asarray(T), demo_idx)
         tr = lambda x: jnp.swapaxes(x, 0, 1)
         frames = jnp.concatenate([obs0[:, None], tr(obs)], 1) if with_frames else None

@@ -110,3 +110,17 @@ def test_vmapped_update_equals_separate_calls():
         single, _ = upd(jax.tree.map(lambda x: x[i], agents), keys[i])
         for a, b in zip(jax.tree.leaves(single), jax.tree.leaves(jax.tree.map(lambda x: x[i], batched))):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("rho", [0.0, 0.9])
+def test_correlated_noise_has_unit_variance_and_lag_one_correlation(rho):
+    def chain(key):
+        k0, ks = jax.random.split(key)
+        eps0 = jax.random.normal(k0, (2000,))
+        step = lambda e, k: (ddpg.correlated_noise(k, e, rho),) * 2
+        return jax.lax.scan(step, eps0, jax.random.split(ks, 40))[1]  # [40, 2000]
+
+    e = np.asarray(jax.jit(chain)(jax.random.PRNGKey(0)))
+    assert abs(e.var() - 1.0) < 0.05
+    lag1 = np.mean(e[1:] * e[:-1]) / np.mean(e * e)
+    assert abs(lag1 - rho) < 0.03, lag1
