@@ -101,9 +101,6 @@ def main(argv=None):
 
     import envs
     env = envs.make(args.task)
-    if args.schedule == "interleaved" and args.seed_frames < args.parallel_envs * env.episode_length:
-        fail(f"--schedule interleaved needs --seed-frames >= one round's frames "
-             f"({args.parallel_envs} x {env.episode_length}): the reward scale is set from the first round")
     eval_placements = None if args.eval_placements is None else load_placements(args.eval_placements, env)
 
     from experiments import common
@@ -112,9 +109,10 @@ def main(argv=None):
     except ValueError as e:
         fail(str(e))
     from experiments.pipeline import run_experiment
+    from fish_jax.train import ConfigError
     try:
         return run_experiment(args, env, demos, eval_placements)
-    except (common.CheckpointError, FloatingPointError) as e:
+    except (ConfigError, common.CheckpointError, FloatingPointError) as e:
         fail(str(e))
     except KeyboardInterrupt:
         print("\ninterrupted; continue with --resume", file=sys.stderr)

@@ -28,6 +28,10 @@ from fish_jax.ot import auto_reward_scale, ot_rewards
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
 METHODS = ("fish", "openloop", "vinn", "bc")
+
+
+class ConfigError(ValueError):
+    """A TrainConfig that `make_train` cannot build a program from."""
 SCHEDULES = ("rounds", "interleaved")
 
 
@@ -107,15 +111,16 @@ class Program(NamedTuple):
 
 def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     if config.method not in METHODS:
-        raise ValueError(f"unknown method {config.method!r}; valid: {', '.join(METHODS)}")
+        raise ConfigError(f"unknown method {config.method!r}; valid: {', '.join(METHODS)}")
     if config.reward not in ("ot", "oracle"):
-        raise ValueError(f"unknown reward {config.reward!r}; valid: ot, oracle")
+        raise ConfigError(f"unknown reward {config.reward!r}; valid: ot, oracle")
     if config.schedule not in SCHEDULES:
-        raise ValueError(f"unknown schedule {config.schedule!r}; valid: {', '.join(SCHEDULES)}")
-    if config.schedule == "interleaved" and config.method == "fish" and \
-            config.seed_frames < config.parallel_envs * env_fns.episode_length:
-        raise ValueError("the interleaved schedule needs seed_frames >= one round's frames "
-                         "(the reward scale is set from the first round's returns)")
+        raise ConfigError(f"unknown schedule {config.schedule!r}; valid: {', '.join(SCHEDULES)}")
+    round_frames = config.parallel_envs * int(env_fns.episode_length)
+    if config.schedule == "interleaved" and config.method == "fish" and config.seed_frames < round_frames:
+        raise ConfigError(f"the interleaved schedule needs seed_frames >= one round's frames "
+                          f"({config.parallel_envs} x {env_fns.episode_length} = {round_frames}, got "
+                          f"{config.seed_frames}): the reward scale is set from the first round's returns")
     config = config.for_env(env_fns)
     T, A, P = int(env_fns.episode_length), int(env_fns.action_size), config.parallel_envs
     mask = jnp.asarray(env_fns.guide_mask, jnp.float32)

@@ -163,5 +163,9 @@ def test_interleaved_schedule(tmp_path, cache, capsys):
     h = _history(out)
     assert len(h) == 4 and [r["updates"][0] for r in h] == [0, 0, 10, 20]
     assert all(np.isfinite(r["critic_loss"][0]) for r in h[2:])
-    _fails(argv + ["--schedule", "interleaved", "--seed-frames", "10", "--out", str(tmp_path / "x")], capsys,
-           "--seed-frames")
+    bad_out = tmp_path / "x"
+    capsys.readouterr()  # drop the run's progress output
+    err = _fails(argv + ["--schedule", "interleaved", "--seed-frames", "10", "--out", str(bad_out),
+                         "--cache-dir", cache], capsys,
+                 "seed_frames >= one round's frames")
+    assert len(err.strip().splitlines()) == 1 and not bad_out.exists()
