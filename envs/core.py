@@ -62,6 +62,10 @@ class Task:
     def dense_reward(self, mjx_model, data: mjx.Data, placement) -> jax.Array:
         raise NotImplementedError
 
+    def state_features(self, mjx_model, data: mjx.Data, placement) -> jax.Array:
+        """Privileged low-dimensional state [F] (the perception-free diagnostic only)."""
+        raise NotImplementedError(f"task {self.name!r} defines no privileged state features")
+
 
 def validate_placements(task: Task, placements, *, what: str = "placements") -> np.ndarray:
     """Check concrete placements against the task's shape and region; returns float32 [N, P]."""
@@ -156,6 +160,14 @@ class Env:
     def dense_reward(self, state: State) -> jax.Array:
         """Privileged shaped reward (diagnostics and the oracle-reward switch only)."""
         return self.task.dense_reward(self.mjx_model, state.data, state.placement)
+
+    def state_features(self, state: State) -> jax.Array:
+        """Privileged features [F + 1]: the task's state features and the time t / T.
+
+        A diagnostic stand-in for the encoder's features: phase 2 run on these tells
+        whether the RL loop can learn a task when perception is not the limit."""
+        t = state.t.astype(jnp.float32) / self.episode_length
+        return jnp.concatenate([self.task.state_features(self.mjx_model, state.data, state.placement), t[None]])
 
     def sample_placements(self, rng: jax.Array, n: int) -> jax.Array:
         """`n` placements uniform over the task's region."""

@@ -71,3 +71,14 @@ def load_demos(path: str, env: Env) -> Demos:
     if len(plc) != n:
         raise ValueError(f"demos file {path!r}: {len(plc)} placements for {n} demonstrations")
     return Demos(pixels=pix, actions=act.astype(np.float32), placements=plc, success=suc.astype(bool), task=task)
+
+
+def demo_state_features(env: Env, demos: Demos) -> np.ndarray:
+    """Privileged state features [N, T+1, F] of the demos, by replaying their actions at
+    their placements (resets and steps are deterministic)."""
+    def replay(placement, actions):
+        s0 = env.reset(jax.random.PRNGKey(0), placement)
+        states = jax.lax.scan(lambda s, a: (env.step(s, a),) * 2, s0, actions)[1]
+        return jnp.concatenate([env.state_features(s0)[None], jax.vmap(env.state_features)(states)])
+
+    return np.asarray(jax.jit(jax.vmap(replay))(jnp.asarray(demos.placements), jnp.asarray(demos.actions)))

@@ -167,3 +167,8 @@ class PegInCup(Task):
         miss 8.5 cm above the goal costs 2 mm and the reward barely says where the cup is."""
         tip = tip_position(data)
         return -(jnp.linalg.norm(tip[:2] - placement) + jnp.abs(tip[2] - INSERT_HEIGHT))
+
+    def state_features(self, mjx_model, data, placement):
+        """Tip xyz, cup xy and the tip's horizontal offset from the cup, in decimetres."""
+        tip = tip_position(data)
+        return 10.0 * jnp.concatenate([tip, placement, tip[:2] - placement])

@@ -41,6 +41,7 @@ def main(argv=None):
     import numpy as np
 
     import envs
+    from envs.demos import demo_state_features
     from experiments import common, pipeline
     from fish_jax.train import TrainConfig, make_train
 
@@ -50,6 +51,9 @@ def main(argv=None):
     p.add_argument("--seeds", default="0,1")
     p.add_argument("--reward", default="ot", choices=("ot", "oracle"))
     p.add_argument("--frames", type=int, default=2000)
+    p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
+                   help="state: privileged features in place of the encoder (no phase 1), to tell "
+                        "an RL-loop limit from a perception limit")
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
     p.add_argument("overrides", nargs="*", help="field=value or ddpg.field=value")
     args = p.parse_args(argv)
@@ -61,14 +65,23 @@ def main(argv=None):
     bc_steps = top_over.pop("bc_steps", pipeline.BC_STEPS.get(env.name, 1000))
     bc_pad = top_over.pop("bc_pad", pipeline.BC_PAD.get(env.name, 4))
     cfg = TrainConfig(method="fish", base=env.task.base_policy, reward=args.reward, frames=args.frames,
-                      bc_steps=bc_steps, bc_pad=bc_pad, ddpg=pipeline.DDPG_DEFAULTS.replace(**ddpg_over)).replace(**top_over)
+                      bc_steps=bc_steps, bc_pad=bc_pad, observation=args.observation,
+                      ddpg=pipeline.DDPG_DEFAULTS.replace(**ddpg_over)).replace(**top_over)
     fns = common.env_fns(env)._replace(eval_placements=validation_placements(env))
-    program = make_train(fns, common.as_train_demos(demos), cfg)
+    train_demos = common.as_train_demos(demos)
+    if args.observation == "state":
+        fns = fns._replace(obs=env.state_features)
+        train_demos = train_demos._replace(pixels=jnp.asarray(demo_state_features(env, demos)))
+    program = make_train(fns, train_demos, cfg)
     cfg = cfg.for_env(fns)
     keys, k_bc, k_rl = common.seed_keys(seeds)
-    bc_params = pipeline.phase1(program, cfg, env, demos, seeds, k_bc, common.DEFAULT_CACHE)
     t0 = time.time()
-    carry, ctx = jax.jit(jax.vmap(program.init))(k_rl, bc_params)
+    if args.observation == "state":
+        carry, ctx = jax.jit(jax.vmap(program.init, in_axes=(0, None)))(k_rl, {})
+    else:
+        bc_params = pipeline.phase1(program, cfg, env, demos, seeds, k_bc, common.DEFAULT_CACHE)
+        t0 = time.time()
+        carry, ctx = jax.jit(jax.vmap(program.init))(k_rl, bc_params)
     base = jax.jit(jax.vmap(lambda c: program.evaluate(c, None, jnp.asarray(fns.eval_placements))))(ctx)
     _, m = jax.jit(jax.vmap(lambda c, x: program.rounds(c, x, cfg.rounds)))(carry, ctx)
     m = jax.tree.map(np.asarray, m)
@@ -86,6 +99,7 @@ def main(argv=None):
     if args.log:
         with open(args.log, "a") as f:
             f.write(json.dumps({"overrides": args.overrides, "reward": args.reward, "seeds": seeds,
+                                "observation": args.observation,
                                 "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad},
                                 "final": final.tolist(), "last3": float(last3),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")

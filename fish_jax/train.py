@@ -39,7 +39,7 @@ class EnvFns(NamedTuple):
     """What FISH needs from an environment, as pure functions and static facts."""
     reset: Callable  # (rng, placement) -> state
     step: Callable  # (state, action) -> state
-    obs: Callable  # state -> uint8 pixels [H, W, C]
+    obs: Callable  # state -> uint8 pixels [H, W, C] (float features [F] with observation="state")
     success: Callable  # state -> bool
     dense_reward: Callable  # state -> float (privileged; oracle reward and diagnostics)
     sample_placements: Callable  # (rng, n) -> [n, P]
@@ -50,7 +50,7 @@ class EnvFns(NamedTuple):
 
 
 class Demos(NamedTuple):
-    pixels: jax.Array  # uint8 [N, T+1, H, W, C]
+    pixels: jax.Array  # uint8 [N, T+1, H, W, C] (state features [N, T+1, F] with observation="state")
     actions: jax.Array  # [N, T, A]
 
 
@@ -59,6 +59,9 @@ class TrainConfig:
     method: str = struct.field(pytree_node=False, default="fish")
     base: str = struct.field(pytree_node=False, default="vinn")  # FISH's base: vinn | openloop | bc
     reward: str = struct.field(pytree_node=False, default="ot")  # ot | oracle
+    # "pixels": features from the BC encoder; "state": the env's `obs` already returns
+    # privileged features, used as z as they are (a perception-free diagnostic; no phase 1).
+    observation: str = struct.field(pytree_node=False, default="pixels")
     frames: int = struct.field(pytree_node=False, default=2000)
     parallel_envs: int = struct.field(pytree_node=False, default=10)
     seed_frames: int = struct.field(pytree_node=False, default=260)
@@ -121,6 +124,12 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"the interleaved schedule needs seed_frames >= one round's frames "
                           f"({config.parallel_envs} x {env_fns.episode_length} = {round_frames}, got "
                           f"{config.seed_frames}): the reward scale is set from the first round's returns")
+    if config.observation not in ("pixels", "state"):
+        raise ConfigError(f"unknown observation {config.observation!r}; valid: pixels, state")
+    if config.observation == "state":
+        if "bc" in (config.method, config.base):
+            raise ConfigError("observation='state' has no BC encoder or head: use a vinn or openloop base")
+        config = config.replace(feature_dim=int(demos.pixels.shape[-1]))
     config = config.for_env(env_fns)
     T, A, P = int(env_fns.episode_length), int(env_fns.action_size), config.parallel_envs
     mask = jnp.asarray(env_fns.guide_mask, jnp.float32)
@@ -133,10 +142,14 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     capacity = max(config.rounds, 1) * P
 
     def pretrain(rng):
+        if config.observation == "state":
+            return {}, jnp.zeros((0,))
         return pretrain_bc(rng, model, demo_pixels, demo_actions, steps=config.bc_steps,
                            batch_size=config.bc_batch, lr=config.bc_lr, pad=config.bc_pad)
 
     def encode(bc_params, pixels):
+        if config.observation == "state":
+            return pixels.astype(jnp.float32)
         lead = pixels.shape[:-3]
         z = model.apply(bc_params, pixels.reshape((-1,) + pixels.shape[-3:]), method=BCPolicy.encode)
         return z.reshape(lead + (z.shape[-1],))

@@ -1,0 +1,34 @@
+"""make_train's perception-free diagnostic: privileged state features in place of z."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from envs.demos import demo_state_features
+from experiments import common
+from fish_jax import ddpg
+from fish_jax.train import ConfigError, TrainConfig, make_train
+
+
+def test_demo_state_features_follow_the_expert(peg_env, peg_demos):
+    f = demo_state_features(peg_env, peg_demos)
+    n, t1 = peg_demos.actions.shape[0], peg_demos.actions.shape[1] + 1
+    assert f.shape == (n, t1, 8)
+    np.testing.assert_allclose(f[:, :, 3:5], 10 * peg_demos.placements[:, None].repeat(t1, 1), atol=1e-6)
+    assert np.all(np.abs(f[:, -1, 5:7]) < 10 * 0.01)  # the expert ends over the cup's axis
+    np.testing.assert_allclose(f[:, :, 7], np.arange(t1)[None].repeat(n, 0) / (t1 - 1), atol=1e-6)
+
+
+def test_state_observation_program_runs_and_rejects_bc(peg_env, peg_demos):
+    fns = common.env_fns(peg_env)._replace(obs=peg_env.state_features)
+    demos = common.as_train_demos(peg_demos)._replace(pixels=jnp.asarray(demo_state_features(peg_env, peg_demos)))
+    cfg = TrainConfig(observation="state", reward="oracle", frames=80, parallel_envs=2, seed_frames=40,
+                      ddpg=ddpg.DDPGConfig(hidden=32, batch_size=16, critic_warmup=0))
+    program = make_train(fns, demos, cfg)
+    carry, ctx = program.init(jax.random.PRNGKey(0), {})
+    assert carry.replay.feats.shape[-1] == 8
+    carry, m = jax.jit(lambda c, x: program.rounds(c, x, 2))(carry, ctx)
+    assert np.all(np.isfinite(np.asarray(m["critic_loss"][1])))
+    assert int(m["updates"][-1]) == 20
+    with pytest.raises(ConfigError, match="vinn or openloop"):
+        make_train(fns, demos, cfg.replace(base="bc"))
