@@ -192,9 +192,12 @@ def bench_seeds(quick: bool) -> dict:
     env = envs.make("peg_in_cup", image_size=84)
     demos = common.get_demos(env)
     p_envs = 4 if quick else 10
-    frames = env.episode_length * p_envs * (2 if quick else 3)
+    # Two rounds: the seed frames, then one round of updates; evaluation once, at the end
+    # (26 seed-runs at S = 1, 4, 8 keep `make bench` near its 15-minute budget).
+    frames = env.episode_length * p_envs * 2
     cfg = TrainConfig(frames=frames, parallel_envs=p_envs, seed_frames=env.episode_length * p_envs, bc_steps=1,
-                      bc_batch=8, ddpg=DDPGConfig(hidden=256 if quick else 1024, batch_size=64 if quick else 256))
+                      bc_batch=8, eval_every=2,
+                      ddpg=DDPGConfig(hidden=256 if quick else 1024, batch_size=64 if quick else 256))
     program = make_train(common.env_fns(env), common.as_train_demos(demos), cfg)
     n_rounds = cfg.for_env(common.env_fns(env)).rounds
     bc1 = jax.jit(program.pretrain)(jax.random.PRNGKey(0))[0]
