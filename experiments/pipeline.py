@@ -20,6 +20,14 @@ from fish_jax.train import TrainConfig, make_train
 BC_STEPS = {"peg_in_cup": 1500}
 BC_PAD = {"peg_in_cup": 20}  # random-shift pad per task (default 4, the paper's); see ARCHITECTURE.md
 DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
+# Persistent (AR(1)) exploration noise of the base policy's error scale; the paper's is
+# i.i.d. with std 0.1 (DDPGConfig's defaults).  See ARCHITECTURE.md, "Phase-2 exploration".
+DDPG_EXPLORATION = {"peg_in_cup": dict(noise_corr=0.9, std=0.3, std_clip=0.6)}
+
+
+def ddpg_defaults(task: str) -> DDPGConfig:
+    """The CLI's DDPG recipe for `task`: the stabilisers plus the task's exploration noise."""
+    return DDPG_DEFAULTS.replace(**DDPG_EXPLORATION.get(task, {}))
 
 
 def _progress(msg):
@@ -34,7 +42,7 @@ def build_config(args, env) -> TrainConfig:
                        bc_steps=args.bc_steps or BC_STEPS.get(env.name, 1000), bc_batch=args.bc_batch,
                        bc_pad=args.bc_pad if args.bc_pad is not None else BC_PAD.get(env.name, 4),
                        seed_frames=args.seed_frames, schedule=args.schedule,
-                       ddpg=DDPG_DEFAULTS.replace(hidden=args.ddpg_hidden, batch_size=args.ddpg_batch))
+                       ddpg=ddpg_defaults(env.name).replace(hidden=args.ddpg_hidden, batch_size=args.ddpg_batch))
 
 
 def config_record(args, cfg: TrainConfig, demos) -> dict:

@@ -66,7 +66,7 @@ def main(argv=None):
     bc_pad = top_over.pop("bc_pad", pipeline.BC_PAD.get(env.name, 4))
     cfg = TrainConfig(method="fish", base=env.task.base_policy, reward=args.reward, frames=args.frames,
                       bc_steps=bc_steps, bc_pad=bc_pad, observation=args.observation,
-                      ddpg=pipeline.DDPG_DEFAULTS.replace(**ddpg_over)).replace(**top_over)
+                      ddpg=pipeline.ddpg_defaults(env.name).replace(**ddpg_over)).replace(**top_over)
     fns = common.env_fns(env)._replace(eval_placements=validation_placements(env))
     train_demos = common.as_train_demos(demos)
     if args.observation == "state":
