@@ -100,6 +100,7 @@ def main(argv=None):
         with open(args.log, "a") as f:
             f.write(json.dumps({"overrides": args.overrides, "reward": args.reward, "seeds": seeds,
                                 "observation": args.observation,
+                                "base_val_success": float(np.asarray(base["success"]).mean()),
                                 "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad},
                                 "final": final.tolist(), "last3": float(last3),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")
