@@ -75,13 +75,13 @@ def main(argv=None):
     program = make_train(fns, train_demos, cfg)
     cfg = cfg.for_env(fns)
     keys, k_bc, k_rl = common.seed_keys(seeds)
-    t0 = time.time()
-    if args.observation == "state":
-        carry, ctx = jax.jit(jax.vmap(program.init, in_axes=(0, None)))(k_rl, {})
+    if args.observation == "state":  # no phase 1: the same (empty) params for every seed
+        bc_params, init = {}, jax.vmap(program.init, in_axes=(0, None))
     else:
         bc_params = pipeline.phase1(program, cfg, env, demos, seeds, k_bc, common.DEFAULT_CACHE)
-        t0 = time.time()
-        carry, ctx = jax.jit(jax.vmap(program.init))(k_rl, bc_params)
+        init = jax.vmap(program.init)
+    t0 = time.time()
+    carry, ctx = jax.jit(init)(k_rl, bc_params)
     base = jax.jit(jax.vmap(lambda c: program.evaluate(c, None, jnp.asarray(fns.eval_placements))))(ctx)
     _, m = jax.jit(jax.vmap(lambda c, x: program.rounds(c, x, cfg.rounds)))(carry, ctx)
     m = jax.tree.map(np.asarray, m)

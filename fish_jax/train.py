@@ -28,11 +28,11 @@ from fish_jax.ot import auto_reward_scale, ot_rewards
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
 METHODS = ("fish", "openloop", "vinn", "bc")
+SCHEDULES = ("rounds", "interleaved")
 
 
 class ConfigError(ValueError):
     """A TrainConfig that `make_train` cannot build a program from."""
-SCHEDULES = ("rounds", "interleaved")
 
 
 class EnvFns(NamedTuple):
