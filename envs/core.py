@@ -91,13 +91,16 @@ class Env:
     """A task bound to its MuJoCo/MJX models, image size and frame stack."""
 
     def __init__(self, task: Task, *, image_size: int = 84, frame_stack: int = 1,
-                 solver_iterations: int = 5, ls_iterations: int = 8):
+                 solver_iterations: int = 5, ls_iterations: int = 8, render: bool = True):
         if frame_stack < 1:
             raise ValueError(f"frame_stack must be >= 1, got {frame_stack}")
         self.task = task
         self.name = task.name
         self.image_size = int(image_size)
         self.frame_stack = int(frame_stack)
+        # render=False leaves `obs` a black image: for runs that read only privileged
+        # state (the state diagnostic), where the ray caster would be wasted work.
+        self.render = bool(render)
         mj_model = mujoco.MjModel.from_xml_string(task.xml)
         mj_model.opt.iterations = solver_iterations
         mj_model.opt.ls_iterations = ls_iterations
@@ -118,6 +121,8 @@ class Env:
     # -- pure functions -------------------------------------------------------------
     def render_frame(self, data: mjx.Data) -> jax.Array:
         """The observation camera's uint8[H, W, 3] image of `data` (kinematics must be current)."""
+        if not self.render:
+            return jnp.zeros((self.image_size, self.image_size, 3), jnp.uint8)
         return renderer.render(self.mjx_model, data, self.camera_id, self.image_size, self.image_size)
 
     def _refresh(self, data: mjx.Data) -> mjx.Data:
@@ -192,4 +197,4 @@ class Env:
 
     def __repr__(self) -> str:
         return (f"Env({self.name!r}, action_size={self.action_size}, episode_length={self.episode_length}, "
-                f"obs={self.obs_shape})")
+                f"obs={self.obs_shape}{'' if self.render else ', render=False'})")

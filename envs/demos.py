@@ -22,6 +22,8 @@ class Demos(NamedTuple):
 
 def collect_demos(env: Env, placements=None) -> Demos:
     """Roll the scripted expert out on `placements` (default: the task's demo placements)."""
+    if not env.render:
+        raise ValueError("collect_demos needs a rendering env (this one was made with render=False)")
     placements = env.demo_placements if placements is None else env.validate_placements(placements)
     roll = jax.jit(jax.vmap(lambda p: env.rollout(env.expert_action, p)))
     states, actions = roll(jnp.asarray(placements))

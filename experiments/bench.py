@@ -185,15 +185,18 @@ def bench_encoder(quick: bool) -> dict:
 
 def bench_seeds(quick: bool) -> dict:
     """The online training program for S seeds vmapped vs S runs one after another (compile apart)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     import envs
     from experiments import common
     from fish_jax.ddpg import DDPGConfig
     from fish_jax.train import TrainConfig, make_train
     env = envs.make("peg_in_cup", image_size=84)
     demos = common.get_demos(env)
-    p_envs = 4 if quick else 10
-    # Two rounds: the seed frames, then one round of updates; evaluation once, at the end
-    # (26 seed-runs at S = 1, 4, 8 keep `make bench` near its 15-minute budget).
+    p_envs = 4
+    # Two rounds: the seed frames, then one round of updates at the default DDPG width;
+    # evaluation once, at the end.  Small enough that the 26 seed-runs at S = 1, 4, 8 and
+    # their compiles keep `make bench` near its 15-minute budget.
     frames = env.episode_length * p_envs * 2
     cfg = TrainConfig(frames=frames, parallel_envs=p_envs, seed_frames=env.episode_length * p_envs, bc_steps=1,
                       bc_batch=8, eval_every=2,
@@ -201,18 +204,28 @@ def bench_seeds(quick: bool) -> dict:
     program = make_train(common.env_fns(env), common.as_train_demos(demos), cfg)
     n_rounds = cfg.for_env(common.env_fns(env)).rounds
     bc1 = jax.jit(program.pretrain)(jax.random.PRNGKey(0))[0]
-    res = {"frames_per_seed": frames, "parallel_envs": p_envs, "note": "online phase only (BC excluded)", "by_S": {}}
-    one = jax.jit(lambda k, bc: program.rounds(*program.init(k, bc), n_rounds)[1]["episode_return"])
-    tc = time.perf_counter()
-    one_c = one.lower(jax.random.PRNGKey(0), bc1).compile()
-    res["compile_single_s"] = time.perf_counter() - tc
-    for s in ((2,) if quick else (1, 4, 8)):
-        keys = jax.random.split(jax.random.PRNGKey(1), s)
-        bcs = jax.tree.map(lambda x: jnp.stack([x] * s), bc1)
-        many = jax.jit(jax.vmap(lambda k, bc: program.rounds(*program.init(k, bc), n_rounds)[1]["episode_return"]))
+    res = {"frames_per_seed": frames, "parallel_envs": p_envs, "ddpg_hidden": cfg.ddpg.hidden,
+           "updates_per_seed": (frames - cfg.seed_frames) // cfg.frames_per_update,
+           "note": "online phase only (BC excluded)", "by_S": {}}
+    run = lambda k, bc: program.rounds(*program.init(k, bc), n_rounds)[1]["episode_return"]
+    sizes = (2,) if quick else (1, 4, 8)
+    inputs = {s: (jax.random.split(jax.random.PRNGKey(1), s), jax.tree.map(lambda x: jnp.stack([x] * s), bc1))
+              for s in sizes}
+
+    def compile_timed(fn, *args):
         tc = time.perf_counter()
-        many_c = many.lower(keys, bcs).compile()
-        compile_s = time.perf_counter() - tc
+        c = jax.jit(fn).lower(*args).compile()
+        return c, time.perf_counter() - tc
+
+    # XLA compiles outside the GIL: two at a time use both cores (not counted either way).
+    with ThreadPoolExecutor(2) as pool:
+        single = pool.submit(compile_timed, run, jax.random.PRNGKey(0), bc1)
+        many = {s: pool.submit(compile_timed, jax.vmap(run), *inputs[s]) for s in sizes}
+        one_c, res["compile_single_s"] = single.result()
+        many = {s: f.result() for s, f in many.items()}
+    for s in sizes:
+        keys, bcs = inputs[s]
+        many_c, compile_s = many[s]
         t_v = timed(lambda: jax.block_until_ready(many_c(keys, bcs)), 1, warmup=0)
         t_s = timed(lambda: [jax.block_until_ready(one_c(k, bc1)) for k in keys], 1, warmup=0)
         res["by_S"][str(s)] = {"vmapped_s": t_v, "sequential_s": t_s, "compile_vmapped_s": compile_s,
@@ -334,10 +347,22 @@ def markdown(results: dict) -> str:
         L.append("")
     c = results.get("encoder")
     if c:
-        L += ["## Encoder (batch 64, 84x84x3)", "", "```", json.dumps(c, indent=1)[:3000], "```", ""]
+        L += [f"## Encoder (batch {c.get('batch', 64)}, 84x84x3), ms per batch", "",
+              "| pass | JAX fast path | JAX nn.Conv | PyTorch | PyTorch / JAX fast (>= 1: JAX faster) |",
+              "|---|---|---|---|---|"]
+        for k, name in (("fwd", "forward"), ("fwd_bwd", "forward + backward")):
+            torch_t = fmt(c["torch"][k]) if isinstance(c.get("torch"), dict) and k in c["torch"] else "skipped"
+            ratio = c.get(f"torch_over_jax_fast_{k}")
+            L.append(f"| {name} | {fmt(c['jax_fast'][k])} | {fmt(c['jax_conv'][k])} | {torch_t} | "
+                     f"{'-' if ratio is None else f'{ratio:.2f}'} |")
+        if "carried_over" in c:
+            L.append(f"\n({c['carried_over']}.)")
+        L.append("")
     s = results.get("seeds")
     if s:
-        L += [f"## Seeds: online program, {s['frames_per_seed']} frames per seed ({s['note']})", "",
+        detail = (f", P = {s['parallel_envs']}, {s['updates_per_seed']} updates at width {s['ddpg_hidden']}"
+                  if "updates_per_seed" in s else "")
+        L += [f"## Seeds: online program, {s['frames_per_seed']} frames per seed{detail} ({s['note']})", "",
               "| S | vmapped s | sequential s | ratio |", "|---|---|---|---|"]
         for k, row in s["by_S"].items():
             L.append(f"| {k} | {row['vmapped_s']['median']:.2f} | {row['sequential_s']['median']:.2f} | "

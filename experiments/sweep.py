@@ -69,8 +69,9 @@ def main(argv=None):
                       ddpg=pipeline.ddpg_defaults(env.name).replace(**ddpg_over)).replace(**top_over)
     fns = common.env_fns(env)._replace(eval_placements=validation_placements(env))
     train_demos = common.as_train_demos(demos)
-    if args.observation == "state":
-        fns = fns._replace(obs=env.state_features)
+    if args.observation == "state":  # the same physics without the ray caster
+        blind = envs.make(args.task, render=False)
+        fns = fns._replace(reset=blind.reset, step=blind.step, obs=blind.state_features)
         train_demos = train_demos._replace(pixels=jnp.asarray(demo_state_features(env, demos)))
     program = make_train(fns, train_demos, cfg)
     cfg = cfg.for_env(fns)

@@ -131,6 +131,20 @@ def test_frame_stack():
     np.testing.assert_array_equal(np.asarray(s1.obs[..., :6]), np.asarray(s0.obs[..., 3:]))
 
 
+def test_render_false_keeps_physics_and_blanks_pixels(peg_env):
+    blind = envs.make("peg_in_cup", render=False)
+    a = jnp.array([0.5, -0.3, -0.2])
+    p = peg_env.eval_placements[2]
+    s, b = peg_env.reset(jax.random.PRNGKey(0), p), blind.reset(jax.random.PRNGKey(0), p)
+    s, b = peg_env.step(s, a), blind.step(b, a)
+    np.testing.assert_array_equal(np.asarray(b.data.qpos), np.asarray(s.data.qpos))
+    np.testing.assert_array_equal(np.asarray(blind.state_features(b)), np.asarray(peg_env.state_features(s)))
+    assert b.obs.shape == s.obs.shape and not np.asarray(b.obs).any() and np.asarray(s.obs).any()
+    with pytest.raises(ValueError, match="render=False"):
+        from envs.demos import collect_demos
+        collect_demos(blind)
+
+
 def test_api_surface(peg_env):
     assert envs.TASKS == ("peg_in_cup",)
     e = peg_env
