@@ -38,6 +38,8 @@ class DDPGConfig:
     hidden: int = struct.field(pytree_node=False, default=1024)
     n_step: int = struct.field(pytree_node=False, default=3)
     batch_size: int = struct.field(pytree_node=False, default=256)
+    # a_b (and a_r) repeated this often in the networks' inputs, for 512-d features;
+    # fish_jax.train.make_train scales both with its feature width.
     actor_tile: int = struct.field(pytree_node=False, default=100)
     critic_tile: int = struct.field(pytree_node=False, default=50)
     use_base_action: bool = struct.field(pytree_node=False, default=True)

@@ -29,6 +29,7 @@ from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
 METHODS = ("fish", "openloop", "vinn", "bc")
 SCHEDULES = ("rounds", "interleaved")
+PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
 
 
 class ConfigError(ValueError):
@@ -130,7 +131,12 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         if "bc" in (config.method, config.base):
             raise ConfigError("observation='state' has no BC encoder or head: use a vinn or openloop base")
         config = config.replace(feature_dim=int(demos.pixels.shape[-1]))
-    config = config.for_env(env_fns)
+    # The paper tiles a_b (and a_r) so the actions are not drowned by 512-d features; keep
+    # that ratio for other widths (8-d state features under tile 100 drown the features).
+    width = config.feature_dim / PAPER_FEATURE_DIM
+    config = config.for_env(env_fns).replace(ddpg=config.ddpg.replace(
+        actor_tile=max(1, round(config.ddpg.actor_tile * width)),
+        critic_tile=max(1, round(config.ddpg.critic_tile * width))))
     T, A, P = int(env_fns.episode_length), int(env_fns.action_size), config.parallel_envs
     mask = jnp.asarray(env_fns.guide_mask, jnp.float32)
     eval_placements = jnp.asarray(env_fns.eval_placements, jnp.float32)

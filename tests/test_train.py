@@ -40,3 +40,16 @@ def test_config_errors(peg_env):
         make_train(fns, demos, TrainConfig(observation="state", base="bc"))
     with pytest.raises(ConfigError, match="valid: pixels, state"):
         make_train(fns, demos, TrainConfig(observation="depth"))
+
+
+
+def test_action_tiles_keep_the_papers_ratio_to_the_feature_width(peg_env):
+    """a_b is tiled 100x (actor) / 50x (critic) against 512-d features; 8-d features get 2x / 1x."""
+    fns = common.env_fns(peg_env)._replace(obs=peg_env.state_features)
+    demos = Demos(pixels=jnp.zeros((3, 21, 8)), actions=jnp.zeros((3, 20, 3)))
+    cfg = TrainConfig(observation="state", frames=40, parallel_envs=2, ddpg=ddpg.DDPGConfig(hidden=8, batch_size=4))
+    carry, _ = make_train(fns, demos, cfg).init(jax.random.PRNGKey(0), {})
+    first = lambda p: jax.tree.leaves(p["params"]["Dense_0"])[-1].shape[0]  # kernel [inputs, hidden]
+    assert first(carry.agent.actor) == 8 + 2 * 3
+    critic_in = {k: v["kernel"].shape[0] for k, v in carry.agent.critic["params"].items() if k.endswith("_0")}
+    assert set(critic_in.values()) == {8 + 1 * 3 + 1 * 3}, critic_in
