@@ -24,6 +24,18 @@ def env_fns(env: Env) -> EnvFns:
                   action_size=env.action_size, guide_mask=env.guide_mask)
 
 
+def state_observation(env: Env, demos) -> tuple[EnvFns, Demos]:
+    """EnvFns and Demos for the perception-free diagnostic (`TrainConfig(observation="state")`):
+    a non-rendering twin of `env` whose obs are the privileged state features, and the
+    demos' state features (replayed) in place of their pixels."""
+    from envs.demos import demo_state_features
+    blind = Env(env.task, image_size=env.image_size, frame_stack=env.frame_stack,
+                solver_iterations=env.mj_model.opt.iterations, ls_iterations=env.mj_model.opt.ls_iterations,
+                render=False)
+    fns = env_fns(blind)._replace(obs=blind.state_features)
+    return fns, Demos(pixels=jnp.asarray(demo_state_features(env, demos)), actions=jnp.asarray(demos.actions))
+
+
 def get_demos(env: Env, path: str | None = None, cache_dir: str = DEFAULT_CACHE):
     """Demos from `path` (validated) or the cache, keyed by the task's full definition (made on first use)."""
     if path is not None:

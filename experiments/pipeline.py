@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import json
 import os
 import sys
@@ -30,6 +31,32 @@ def ddpg_defaults(task: str) -> DDPGConfig:
     return DDPG_DEFAULTS.replace(**DDPG_EXPLORATION.get(task, {}))
 
 
+# Compiled programs kept for the life of the process, keyed by everything that shapes
+# them: a later run in the same process (a resume, a notebook, the test suite) skips
+# compilation.  JAX's persistent cache cannot do this: lowering the same program twice
+# in one process can give equivalent modules that differ in text (helper functions
+# numbered or outlined differently), so their cache keys differ.
+_COMPILED: dict = {}
+
+
+def program_key(record: dict, env, demos) -> str:
+    """What a run's compiled programs depend on: its config, the task's definition, the demos' bytes."""
+    h = hashlib.sha1(json.dumps(record, sort_keys=True).encode())
+    h.update(repr((env.task, env.image_size, env.frame_stack, env.render)).encode())
+    h.update(np.ascontiguousarray(demos.pixels).tobytes())
+    h.update(np.ascontiguousarray(demos.actions).tobytes())
+    return h.hexdigest()
+
+
+def compiled(key: str, tag: str, fn, *args):
+    """`jax.jit(fn)` lowered and compiled for `args`, reused for the same key, tag and argument shapes."""
+    shapes = jax.tree.map(lambda x: (tuple(np.shape(x)), str(jnp.result_type(x))), args)
+    full = (key, tag, str(jax.tree.structure(args)), str(jax.tree.leaves(shapes)))
+    if full not in _COMPILED:
+        _COMPILED[full] = jax.jit(fn).lower(*args).compile()
+    return _COMPILED[full]
+
+
 def _progress(msg):
     sys.stderr.write("\r" + msg[:150].ljust(150))
     sys.stderr.flush()
@@ -41,7 +68,7 @@ def build_config(args, env) -> TrainConfig:
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every,
                        bc_steps=args.bc_steps or BC_STEPS.get(env.name, 1000), bc_batch=args.bc_batch,
                        bc_pad=args.bc_pad if args.bc_pad is not None else BC_PAD.get(env.name, 4),
-                       seed_frames=args.seed_frames, schedule=args.schedule,
+                       seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,
                        ddpg=ddpg_defaults(env.name).replace(hidden=args.ddpg_hidden, batch_size=args.ddpg_batch))
 
 
@@ -97,8 +124,10 @@ def run_experiment(args, env, demos, eval_placements):
     t_start = time.time()
     timing = {}
     cfg = build_config(args, env)
-    fns = common.env_fns(env)
-    program = make_train(fns, common.as_train_demos(demos), cfg)
+    state_obs = cfg.observation == "state"  # the perception-free diagnostic: no BC, no encoder
+    fns, train_demos = common.state_observation(env, demos) if state_obs else (common.env_fns(env),
+                                                                                common.as_train_demos(demos))
+    program = make_train(fns, train_demos, cfg)
     cfg = cfg.for_env(fns)
     seeds = args.seed_list
     keys, k_bc, k_rl = common.seed_keys(seeds)
@@ -117,18 +146,20 @@ def run_experiment(args, env, demos, eval_placements):
     cache_dir = args.cache_dir or common.DEFAULT_CACHE
 
     t0 = time.time()
-    bc_params = phase1(program, cfg, env, demos, seeds, k_bc, cache_dir)
+    # the state diagnostic has no phase 1: the same empty parameters for every seed
+    bc_params = {} if state_obs else phase1(program, cfg, env, demos, seeds, k_bc, cache_dir)
     timing["phase1_bc"] = time.time() - t0
 
     rc_summary = {"pairwise_accuracy_mean": None, "spearman_mean": None}
-    if args.method == "reward-check" or (args.method == "fish" and not args.skip_reward_check):
+    if args.method == "reward-check" or (args.method == "fish" and not args.skip_reward_check and not state_obs):
         rc_summary = reward_check(args, env, demos, cfg, bc_params, keys, out)
         timing["reward_check"] = rc_summary.pop("seconds")
     if args.method == "reward-check":
         return rc_summary
 
-    init = jax.jit(jax.vmap(program.init))
-    carry, ctx = init(k_rl, bc_params)
+    key = program_key(record, env, demos)
+    init = jax.vmap(program.init, in_axes=(0, None) if state_obs else 0)
+    carry, ctx = compiled(key, "init", init, k_rl, bc_params)(k_rl, bc_params)
     ckpt_dir = os.path.join(out, "checkpoints")
     meta = {"config": json.dumps(record, sort_keys=True)}
     history = []
@@ -139,7 +170,7 @@ def run_experiment(args, env, demos, eval_placements):
         done_rounds = int(json.loads(m["round"]))
         with open(os.path.join(out, "history.json")) as f:
             history = json.load(f)[:done_rounds]
-    elif not os.path.exists(os.path.join(ckpt_dir, "phase1")):
+    elif not state_obs and not os.path.exists(os.path.join(ckpt_dir, "phase1")):
         common.save_tree(os.path.join(ckpt_dir, "phase1"), bc_params, meta)
 
     t0 = time.time()
@@ -150,7 +181,7 @@ def run_experiment(args, env, demos, eval_placements):
         if n not in rounds_fns:
             tc = time.time()
             run_n = lambda c, x, start, n=n: jax.vmap(lambda c, x: program.rounds(c, x, n, start))(c, x)
-            rounds_fns[n] = jax.jit(run_n).lower(carry, ctx, jnp.int32(0)).compile()
+            rounds_fns[n] = compiled(key, f"rounds{n}", run_n, carry, ctx, jnp.int32(0))
             compile_time += time.time() - tc
         carry, metrics = rounds_fns[n](carry, ctx, jnp.int32(done_rounds))
         metrics = jax.tree.map(np.asarray, metrics)
@@ -183,8 +214,9 @@ def run_experiment(args, env, demos, eval_placements):
     t0 = time.time()
     placements = env.eval_placements if eval_placements is None else eval_placements
     actor = carry.agent.actor if cfg.method == "fish" else None
-    evaluate = jax.jit(jax.vmap(lambda c, a: program.evaluate(c, a, jnp.asarray(placements), True),
-                                in_axes=(0, 0 if actor is not None else None)))
+    evaluate = compiled(key, "final_eval" + hashlib.sha1(np.asarray(placements, np.float32).tobytes()).hexdigest(),
+                        jax.vmap(lambda c, a: program.evaluate(c, a, jnp.asarray(placements), not state_obs),
+                                 in_axes=(0, 0 if actor is not None else None)), ctx, actor)
     ev = jax.tree.map(np.asarray, evaluate(ctx, actor))
     timing["final_eval"] = time.time() - t0
     timing["total"] = time.time() - t_start

@@ -89,4 +89,5 @@ def write_all(out, history, placements, ev, env, name="metrics"):
         learning_curve(history, os.path.join(out, "learning_curve.png"))
         reward_vs_success(history, os.path.join(out, "reward_vs_success.png"))
     placement_map(np.asarray(placements), ev["success"].mean(0), env, os.path.join(out, f"placements_{name}.png"))
-    rollout_gif(ev["frames"][0], ev["success"][0], os.path.join(out, f"eval_rollouts_{name}.gif"))
+    if "frames" in ev:  # not with --observation state (nothing is rendered)
+        rollout_gif(ev["frames"][0], ev["success"][0], os.path.join(out, f"eval_rollouts_{name}.gif"))

@@ -29,6 +29,9 @@ def parse_args(argv=None):
     p.add_argument("--eval-placements", default=None, help=".npy [N, P] placements for the final evaluation")
     p.add_argument("--demos", default=None, help=".npz demos (default: the scripted expert's, cached)")
     p.add_argument("--reward", default="ot", choices=("ot", "oracle"), help="OT reward or privileged dense reward")
+    p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
+                   help="state: the env's privileged state features in place of the BC encoder "
+                        "(a perception-free diagnostic: no phase 1, no reward check, nothing rendered)")
     p.add_argument("--bc-steps", type=int, default=None, help="BC pretraining steps (default: per task)")
     p.add_argument("--bc-batch", type=int, default=32, help="BC batch size")
     p.add_argument("--bc-pad", type=int, default=None, help="BC random-shift pad in pixels (default: per task)")
@@ -60,6 +63,8 @@ def parse_args(argv=None):
     if not args.seed_list or len(set(args.seed_list)) != len(args.seed_list):
         p.error("--seeds must name at least one seed, without repeats (a count N >= 1 means seeds 0..N-1; "
                 "a single seed s is written 's,')")
+    if args.method == "reward-check" and args.observation == "state":
+        p.error("the reward check tests the BC encoder: it has no meaning with --observation state")
     if args.resume and args.overwrite:
         p.error("--resume and --overwrite exclude each other")
     if args.bc_pad is not None and args.bc_pad < 0:

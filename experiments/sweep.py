@@ -41,7 +41,6 @@ def main(argv=None):
     import numpy as np
 
     import envs
-    from envs.demos import demo_state_features
     from experiments import common, pipeline
     from fish_jax.train import TrainConfig, make_train
 
@@ -67,12 +66,10 @@ def main(argv=None):
     cfg = TrainConfig(method="fish", base=env.task.base_policy, reward=args.reward, frames=args.frames,
                       bc_steps=bc_steps, bc_pad=bc_pad, observation=args.observation,
                       ddpg=pipeline.ddpg_defaults(env.name).replace(**ddpg_over)).replace(**top_over)
-    fns = common.env_fns(env)._replace(eval_placements=validation_placements(env))
-    train_demos = common.as_train_demos(demos)
-    if args.observation == "state":  # the same physics without the ray caster
-        blind = envs.make(args.task, render=False)
-        fns = fns._replace(reset=blind.reset, step=blind.step, obs=blind.state_features)
-        train_demos = train_demos._replace(pixels=jnp.asarray(demo_state_features(env, demos)))
+    fns, train_demos = common.env_fns(env), common.as_train_demos(demos)
+    if args.observation == "state":
+        fns, train_demos = common.state_observation(env, demos)
+    fns = fns._replace(eval_placements=validation_placements(env))
     program = make_train(fns, train_demos, cfg)
     cfg = cfg.for_env(fns)
     keys, k_bc, k_rl = common.seed_keys(seeds)

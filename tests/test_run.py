@@ -127,13 +127,20 @@ def test_corrupt_checkpoint_on_resume(full_run, tmp_path, cache, capsys):
     _fails(argv + ["--out", out, "--cache-dir", cache, "--resume"], capsys, "different config")
 
 
-def test_nan_is_reported_with_seed_and_round(tmp_path, cache, capsys, monkeypatch):
-    import jax.numpy as jnp
-    import envs.core
-    monkeypatch.setattr(envs.core.Env, "dense_reward", lambda self, s: jnp.nan * s.t)
-    err = _fails(TINY + ["--out", str(tmp_path / "nan"), "--cache-dir", cache, "--reward", "oracle"], capsys,
-                 "non-finite")
-    assert "seed 0" in err and "round 0" in err
+def test_nan_is_reported_with_seed_and_round(tmp_path, cache, capsys, full_run):
+    """NaN weights in seed 1's cached encoder (and so in its features, actions and rewards)
+    stop the run with an error naming seed 1; same program as the tiny run, so no compile."""
+    import glob
+    import shutil
+    poisoned = str(tmp_path / "cache")
+    shutil.copytree(cache, poisoned)
+    [path] = glob.glob(os.path.join(poisoned, "peg_in_cup", "bc_seed1_*"))
+    raw = common._checkpointer().restore(os.path.join(path, "state"))
+    with open(os.path.join(path, "meta.json")) as f:
+        meta = json.load(f)
+    common.save_tree(path, [np.full_like(raw[k], np.nan) for k in sorted(raw)], meta)
+    err = _fails(TINY + ["--out", str(tmp_path / "nan"), "--cache-dir", poisoned], capsys, "non-finite")
+    assert "seed 1" in err and "round 0" in err
 
 
 def test_reward_check_method_writes_its_outputs(tmp_path, cache, monkeypatch):
@@ -169,3 +176,26 @@ def test_interleaved_schedule(tmp_path, cache, capsys):
                          "--cache-dir", cache], capsys,
                  "seed_frames >= one round's frames")
     assert len(err.strip().splitlines()) == 1 and not bad_out.exists()
+
+
+def test_state_observation_diagnostic(tmp_path, cache, capsys):
+    """--observation state: privileged features for z, no phase 1 (nothing cached), no frames."""
+    out = str(tmp_path / "state")
+    before = sorted(os.listdir(os.path.join(cache, "peg_in_cup"))) if os.path.isdir(os.path.join(cache, "peg_in_cup")) else []
+    res = main(TINY + ["--observation", "state", "--reward", "oracle", "--out", out, "--cache-dir", cache])
+    assert 0 <= res["success_mean"] <= 1 and res["timing_s"]["phase1_bc"] < 1
+    with open(os.path.join(out, "config.json")) as f:
+        assert json.load(f)["observation"] == "state"
+    h = _history(out)
+    assert h[-1]["updates"][0] == 20 and all(np.isfinite(h[-1]["critic_loss"]))
+    assert not os.path.exists(os.path.join(out, "checkpoints", "phase1"))
+    assert os.path.exists(os.path.join(out, "learning_curve.png"))
+    assert not any(f.startswith("eval_rollouts") for f in os.listdir(out))
+    assert [f for f in sorted(os.listdir(os.path.join(cache, "peg_in_cup"))) if f.startswith("bc_")] == \
+        [f for f in before if f.startswith("bc_")]
+    capsys.readouterr()
+    _fails(TINY + ["--observation", "state", "--method", "reward-check", "--out", str(tmp_path / "x")], capsys,
+           "no meaning with --observation state")
+    err = _fails(TINY + ["--observation", "state", "--method", "bc", "--out", str(tmp_path / "y"),
+                         "--cache-dir", cache], capsys, "vinn or openloop")
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists() and not (tmp_path / "y").exists()

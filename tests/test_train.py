@@ -19,20 +19,6 @@ def test_demo_state_features_follow_the_expert(peg_env, peg_demos):
     np.testing.assert_allclose(f[:, :, 7], np.arange(t1)[None].repeat(n, 0) / (t1 - 1), atol=1e-6)
 
 
-@pytest.mark.slow  # compiles a whole program (about 1.5 min); `make test-all` runs it
-def test_state_observation_program_runs(peg_env, peg_demos):
-    fns = common.env_fns(peg_env)._replace(obs=peg_env.state_features)
-    demos = common.as_train_demos(peg_demos)._replace(pixels=jnp.asarray(demo_state_features(peg_env, peg_demos)))
-    cfg = TrainConfig(observation="state", reward="oracle", frames=80, parallel_envs=2, seed_frames=40,
-                      ddpg=ddpg.DDPGConfig(hidden=32, batch_size=16, critic_warmup=0))
-    program = make_train(fns, demos, cfg)
-    carry, ctx = program.init(jax.random.PRNGKey(0), {})
-    assert carry.replay.feats.shape[-1] == 8
-    carry, m = jax.jit(lambda c, x: program.rounds(c, x, 2))(carry, ctx)
-    assert np.all(np.isfinite(np.asarray(m["critic_loss"][1])))
-    assert int(m["updates"][-1]) == 20
-
-
 def test_config_errors(peg_env):
     fns = common.env_fns(peg_env)._replace(obs=peg_env.state_features)
     demos = Demos(pixels=jnp.zeros((3, 21, 8)), actions=jnp.zeros((3, 20, 3)))
