@@ -151,7 +151,11 @@ def run_experiment(args, env, demos, eval_placements):
     timing["phase1_bc"] = time.time() - t0
 
     rc_summary = {"pairwise_accuracy_mean": None, "spearman_mean": None}
-    if args.method == "reward-check" or (args.method == "fish" and not args.skip_reward_check and not state_obs):
+    rc_path = os.path.join(out, "reward_check.json")
+    if args.method == "fish" and args.resume and os.path.exists(rc_path):
+        with open(rc_path) as f:  # same config (checked above), so the same encoders: reuse the check
+            rc_summary = json.load(f)
+    elif args.method == "reward-check" or (args.method == "fish" and not args.skip_reward_check and not state_obs):
         rc_summary = reward_check(args, env, demos, cfg, bc_params, keys, out)
         timing["reward_check"] = rc_summary.pop("seconds")
     if args.method == "reward-check":
