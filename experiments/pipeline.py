@@ -35,8 +35,13 @@ def ddpg_defaults(task: str) -> DDPGConfig:
 # them: a later run in the same process (a resume, a notebook, the test suite) skips
 # compilation.  JAX's persistent cache cannot do this: lowering the same program twice
 # in one process can give equivalent modules that differ in text (helper functions
-# numbered or outlined differently), so their cache keys differ.
+# numbered or outlined differently), so their cache keys differ.  Code edited inside a
+# running process (a notebook's reload) needs `clear_compiled()`.
 _COMPILED: dict = {}
+
+
+def clear_compiled() -> None:
+    _COMPILED.clear()
 
 
 def program_key(record: dict, env, demos) -> str:

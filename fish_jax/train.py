@@ -206,7 +206,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         key = jax.random.PRNGKey(0) if rng is None else rng
         obs0 = jax.vmap(env_fns.obs)(states) if with_frames else None
         agent0 = None if learner is None else learner[0]
-        eps0 = jnp.zeros((n, A)) if rng is None else jax.random.normal(jax.random.fold_in(key, T), (n, A))  # AR(1) start
+        # the AR(1) noise's start (unused by the deterministic policy, rng=None)
+        eps0 = jnp.zeros((n, A)) if rng is None else jax.random.normal(jax.random.fold_in(key, T), (n, A))
         (states, z_last, _, agent, _), (zs, a_bs, a_rs, dense, obs) = jax.lax.scan(
             step, (states, z0, key, agent0, eps0), jnp.arange(T))
         a_b_last = bases(ctx, z_last, jnp.asarray(T), demo_idx)
