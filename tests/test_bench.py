@@ -14,3 +14,16 @@ def test_bench_quick(tmp_path):
     assert data["seeds"]["by_S"]["2"]["vmapped_s"]["median"] > 0
     assert all(v["median"] > 0 for v in data["round"]["ms"].values())
     assert data["ot"]["by_T"]["25"]["ott_solver_ms_per_pair"]["median"] > 0
+
+
+def test_goal_status_and_kept_notes():
+    from experiments.bench import NOTES_MARKER, goal_status, markdown
+    res = {"machine": {"cpus": 2}, "ot": {"episodes": 1, "demos": 1, "dim": 2, "by_T": {"25": {
+        "jax_ms_per_pair": {"median": 1.0, "min": 1.0, "max": 1.0}, "speedup_vs_pot": 31.0}}},
+        "seeds": {"frames_per_seed": 1, "note": "x", "compile_single_s": 1.0, "by_S": {"8": {
+            "vmapped_s": {"median": 9.0}, "sequential_s": {"median": 8.0}, "ratio_vmapped_over_sequential": 1.125}}}}
+    lines = goal_status(res)
+    assert any("OT >= 30x" in l and "**met**: 31.0x" in l for l in lines)
+    assert any("8 vmapped" in l and "**not met**: 1.12x" in l for l in lines)
+    text = markdown(res, "my notes\n")
+    assert text.endswith(NOTES_MARKER + "\nmy notes\n")
