@@ -24,7 +24,8 @@ def learning_curve(history, path):
         ax.plot(f, s[:, i], color="C0", alpha=0.25, lw=1)
     m, sd = s.mean(1), s.std(1)
     ax.plot(f, m, color="C0", lw=2, label=f"mean over {s.shape[1]} seeds")
-    ax.fill_between(f, m - sd, m + sd, color="C0", alpha=0.2, label="±1 std")
+    ax.fill_between(f, np.clip(m - sd, 0, 1), np.clip(m + sd, 0, 1), color="C0", alpha=0.2,
+                    label="±1 std (clipped to [0, 1])")
     ax.set(xlabel="online frames", ylabel="eval success", ylim=(-0.05, 1.05), title="FISH learning curve")
     ax.legend(fontsize=8)
     fig.tight_layout()
