@@ -184,15 +184,13 @@ def run_experiment(args, env, demos, eval_placements):
 
     t0 = time.time()
     compile_time = 0.0
-    rounds_fns = {}
     while done_rounds < cfg.rounds:
         n = min(args.chunk, cfg.rounds - done_rounds)
-        if n not in rounds_fns:
-            tc = time.time()
-            run_n = lambda c, x, start, n=n: jax.vmap(lambda c, x: program.rounds(c, x, n, start))(c, x)
-            rounds_fns[n] = compiled(key, f"rounds{n}", run_n, carry, ctx, jnp.int32(0))
-            compile_time += time.time() - tc
-        carry, metrics = rounds_fns[n](carry, ctx, jnp.int32(done_rounds))
+        tc = time.time()  # a lookup once the chunk size has been compiled
+        run_n = lambda c, x, start, n=n: jax.vmap(lambda c, x: program.rounds(c, x, n, start))(c, x)
+        rounds_n = compiled(key, f"rounds{n}", run_n, carry, ctx, jnp.int32(0))
+        compile_time += time.time() - tc
+        carry, metrics = rounds_n(carry, ctx, jnp.int32(done_rounds))
         metrics = jax.tree.map(np.asarray, metrics)
         bad = np.argwhere(metrics["nonfinite"])
         if len(bad):
