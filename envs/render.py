@@ -74,12 +74,13 @@ def _visible_geoms(model, groups: Sequence[int]) -> np.ndarray:
 
 
 def _quad_roots(a, b, c):
-    """Both roots of a t^2 + b t + c = 0 (inf where none)."""
-    disc = b * b - 4 * a * c
+    """Both roots of a t^2 + b t + c = 0 (inf where none); a = None means a = 1."""
+    disc = b * b - 4 * c if a is None else b * b - 4 * a * c
     ok = disc >= 0
     sq = jnp.sqrt(jnp.where(ok, disc, 0.0))
-    a2 = jnp.where(jnp.abs(a) < _EPS, _EPS, 2 * a)
-    t0, t1 = (-b - sq) / a2, (-b + sq) / a2
+    # One reciprocal for both roots: divisions are the slow part of the depth pass.
+    inv = 0.5 if a is None else 1.0 / jnp.where(jnp.abs(a) < _EPS, _EPS, 2 * a)
+    t0, t1 = (-b - sq) * inv, (-b + sq) * inv
     return jnp.where(ok, t0, _INF), jnp.where(ok, t1, _INF)
 
 
@@ -115,7 +116,7 @@ def _t_ellipsoid(o, d, size):
 
 def _t_sphere(o, d, size):
     b = _dot(o, d)  # d is unit length
-    return _first_positive(*_quad_roots(jnp.ones_like(b), 2 * b, _dot(o, o) - size[0] * size[0]))
+    return _first_positive(*_quad_roots(None, 2 * b, _dot(o, o) - size[0] * size[0]))
 
 
 def _cylinder_side(o, d, r, h):
@@ -132,16 +133,16 @@ def _t_capsule(o, d, size):
     for sign in (1.0, -1.0):  # end spheres at z = +-h: |o - s h e_z|^2 expanded
         b = b_shared - sign * h * d[2]
         c = cc - 2 * sign * h * o[2] + h * h
-        cands += list(_quad_roots(jnp.ones_like(b), 2 * b, c))
+        cands += list(_quad_roots(None, 2 * b, c))
     return _first_positive(*cands)
 
 
 def _t_cylinder(o, d, size):
     r, h = size[0], size[1]
     cands = list(_cylinder_side(o, d, r, h))
-    dz = jnp.where(jnp.abs(d[2]) < _EPS, _EPS, d[2])
+    inv_dz = 1.0 / jnp.where(jnp.abs(d[2]) < _EPS, _EPS, d[2])
     for sign in (1.0, -1.0):
-        tc = (sign * h - o[2]) / dz
+        tc = (sign * h - o[2]) * inv_dz
         px, py = o[0] + tc * d[0], o[1] + tc * d[1]
         cands.append(jnp.where(px * px + py * py <= r * r, tc, _INF))
     return _first_positive(*cands)
@@ -199,9 +200,11 @@ def cast(model, data, camera, height: int, width: int, groups: Sequence[int] = D
             continue
         pos, mat = data.geom_xpos[idx], data.geom_xmat[idx].reshape(-1, 3, 3)
         o_l = jnp.einsum("gji,gj->ig", mat, origin[None] - pos)[:, None]  # [3, 1, G]
-        d_l = jnp.einsum("gji,pj->ipg", mat, dirs)  # [3, P, G]
+        # Elementwise, not an einsum: XLA then fuses the rotation into each type's
+        # intersection loop instead of writing [3, P, G] to memory first.
+        d_l = tuple(sum(mat[None, :, j, i] * dirs[:, j:j + 1] for j in range(3)) for i in range(3))
         size = model.geom_size[idx].T[:, None]  # [3, 1, G]
-        ts.append(_DEPTH[typ](tuple(o_l), tuple(d_l), tuple(size)))
+        ts.append(_DEPTH[typ](tuple(o_l), d_l, tuple(size)))
         ids.append(idx)
     ids_all = np.concatenate(ids).astype(np.int32)
     t_all = jnp.concatenate(ts, 1)
