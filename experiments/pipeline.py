@@ -18,8 +18,20 @@ from experiments.reward_check import make_reward_check, plot as plot_reward_chec
 from fish_jax.ddpg import DDPGConfig
 from fish_jax.train import TrainConfig, make_train
 
+# Phase-1 recipe per task (defaults: 1000 steps, pad 4 and the dense head, the paper's);
+# see ARCHITECTURE.md, "BC recipe" and "Encoder head".
 BC_STEPS = {"peg_in_cup": 1500}
-BC_PAD = {"peg_in_cup": 20}  # random-shift pad per task (default 4, the paper's); see ARCHITECTURE.md
+BC_ENCODER: dict = {}  # encoder head per task
+BC_PAD = {("peg_in_cup", "dense"): 20}  # random-shift pad per (task, encoder head)
+BC_AUX: dict = {}  # weight of the remaining-motion target per task
+
+
+def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None) -> dict:
+    """The phase-1 TrainConfig fields for `task`; each argument given overrides the recipe."""
+    encoder = encoder or BC_ENCODER.get(task, "dense")
+    return dict(bc_steps=steps or BC_STEPS.get(task, 1000), encoder=encoder,
+                bc_pad=BC_PAD.get((task, encoder), 4) if pad is None else pad,
+                bc_aux_weight=float(BC_AUX.get(task, 0.0) if aux is None else aux))
 DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
 # Persistent (AR(1)) exploration noise of the base policy's error scale; the paper's is
 # i.i.d. with std 0.1 (DDPGConfig's defaults).  See ARCHITECTURE.md, "Phase-2 exploration".
@@ -70,9 +82,8 @@ def _progress(msg):
 def build_config(args, env) -> TrainConfig:
     method = "fish" if args.method == "reward-check" else args.method
     return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward, frames=args.frames,
-                       parallel_envs=args.parallel_envs, eval_every=args.eval_every,
-                       bc_steps=args.bc_steps or BC_STEPS.get(env.name, 1000), bc_batch=args.bc_batch,
-                       bc_pad=args.bc_pad if args.bc_pad is not None else BC_PAD.get(env.name, 4),
+                       parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
+                       **bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux),
                        seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,
                        ddpg=ddpg_defaults(env.name).replace(hidden=args.ddpg_hidden, batch_size=args.ddpg_batch))
 
@@ -88,7 +99,9 @@ def config_record(args, cfg: TrainConfig, demos) -> dict:
 def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     """BC params per seed, from the cache where present (keyed by task, seed, recipe, demos)."""
     digest = common.demos_digest(demos)
-    paths = [os.path.join(cache_dir, env.name, f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_pad{cfg.bc_pad}_{digest}")
+    head = ("" if cfg.encoder == "dense" else f"_{cfg.encoder}") + (f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else "")
+    paths = [os.path.join(cache_dir, env.name,
+                          f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_pad{cfg.bc_pad}{head}_{digest}")
              for s in seeds]
     missing = [i for i, p in enumerate(paths) if not os.path.exists(p)]
     like = jax.eval_shape(program.pretrain, k_bc[0])
@@ -109,7 +122,8 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
 def reward_check(args, env, demos, cfg, bc_params, keys, out):
     """The OT-reward check for every seed's encoder; saved as reward_check.json/png in `out`."""
     t0 = time.time()
-    check = jax.jit(jax.vmap(make_reward_check(env, demos.pixels, demos.actions, knn_k=cfg.knn_k)))
+    check = jax.jit(jax.vmap(make_reward_check(env, demos.pixels, demos.actions, knn_k=cfg.knn_k,
+                                                 encoder_head=cfg.encoder)))
     rc = check(bc_params, jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys))
     rc = jax.tree.map(np.asarray, rc)
     per_seed = [summarize(jax.tree.map(lambda x: x[i], rc)) for i in range(len(keys))]

@@ -1,12 +1,16 @@
-"""Linear probe: do the BC encoder's features encode where the cup is relative to the peg?
+"""Linear probe: do the BC encoder's features say where the cup is relative to the peg
+at the steps where the residual must correct it?
 
-    python -m experiments.probe --seed 0 --bc-steps 1500 --bc-pad 20
+    python -m experiments.probe --seed 0            # the task's BC recipe
+    python -m experiments.probe --seed 0 --encoder dense --bc-pad 20
 
-Rolls out the expert with a random constant xy bias per episode on random placements
-(so relative positions vary), encodes every frame with the seed's cached BC encoder
-(trained if missing) and fits a ridge readout from z to (cup - tip) xy on 120 episodes,
-reporting the RMSE on the other 40 (pooled and per step) beside the RMSE of predicting
-the training mean (the spread).
+Rolls out the expert steering for a displaced goal (the cup plus a uniform offset of up
+to +-4 cm per axis, the size of VINN's error) on random placements, so that in the
+insertion phase the tip sits off the cup by a known amount.  Encodes every frame with
+the seed's cached BC encoder (trained if missing) and fits a ridge readout from z to
+(cup - tip) xy, separately for the approach (steps 4-11, where a residual can still
+steer) and the insertion (steps 12-19): 120 episodes to fit, 30 to choose the ridge
+weight, 50 to report RMSE, beside the RMSE of predicting the mean (the spread).
 """
 from __future__ import annotations
 
@@ -26,7 +30,6 @@ def _ridge_squared_errors(x_tr, y_tr, x_te, y_te, lam):
 
 def main(argv=None):
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     import envs
@@ -38,45 +41,52 @@ def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m experiments.probe", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--bc-steps", type=int, default=pipeline.BC_STEPS["peg_in_cup"])
-    p.add_argument("--bc-pad", type=int, default=pipeline.BC_PAD["peg_in_cup"])
-    p.add_argument("--episodes", type=int, default=160)
+    p.add_argument("--bc-steps", type=int, default=None, help="default: the task's recipe")
+    p.add_argument("--bc-pad", type=int, default=None, help="default: the task's recipe")
+    p.add_argument("--encoder", default=None, choices=("dense", "keypoints"), help="default: the task's recipe")
+    p.add_argument("--bc-aux", type=float, default=None, help="default: the task's recipe")
+    p.add_argument("--episodes", type=int, default=200)
     args = p.parse_args(argv)
     env = envs.make("peg_in_cup")
     demos = common.get_demos(env)
     fns = common.env_fns(env)
-    cfg = TrainConfig(bc_steps=args.bc_steps, bc_pad=args.bc_pad).for_env(fns)
+    cfg = TrainConfig(**pipeline.bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux)).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
     _, k_bc, _ = common.seed_keys([args.seed])
     bc = jax.tree.map(lambda x: x[0], pipeline.phase1(program, cfg, env, demos, [args.seed], k_bc,
                                                       common.DEFAULT_CACHE))
-    model = BCPolicy(env.action_size, cfg.feature_dim)
+    model = BCPolicy(env.action_size, cfg.feature_dim, encoder_head=cfg.encoder)
 
-    def episode(placement, bias):
+    def episode(placement, offset):
         s = env.reset(jax.random.PRNGKey(0), placement)
 
         def body(s, _):
-            a = jnp.clip(env.expert_action(s) + jnp.concatenate([bias, jnp.zeros(1)]), -1, 1)
+            a = env.task.expert_action(env.mjx_model, s.data, placement + offset, s.t)
             return env.step(s, a), (s.obs, placement - tip_position(s.data)[:2])
 
         return jax.lax.scan(body, s, None, length=env.episode_length)[1]
 
-    n, t = args.episodes, env.episode_length
+    n = args.episodes
     placements = env.sample_placements(jax.random.PRNGKey(5), n)
-    bias = jax.random.uniform(jax.random.PRNGKey(6), (n, 2), minval=-0.3, maxval=0.3)
-    obs, rel = jax.jit(jax.vmap(episode))(placements, bias)
+    offsets = jax.random.uniform(jax.random.PRNGKey(6), (n, 2), minval=-0.04, maxval=0.04)
+    obs, rel = jax.jit(jax.vmap(episode))(placements, offsets)
     z = jax.jit(lambda o: model.apply(bc, o.reshape((-1,) + o.shape[-3:]), method=BCPolicy.encode))(obs)
-    z, rel = np.asarray(z).reshape(n, t, -1), np.asarray(rel)
-    tr = int(n * 0.75)
-    sq = _ridge_squared_errors(z[:tr].reshape(tr * t, -1), rel[:tr].reshape(tr * t, 2),
-                       z[tr:].reshape(-1, z.shape[-1]), rel[tr:].reshape(-1, 2), 1.0)
-    per_t = np.sqrt(sq.reshape(n - tr, t).mean(0))
-    pooled = float(np.sqrt(sq.mean()))
-    spread = float(np.sqrt(((rel[tr:] - rel[:tr].mean((0, 1))) ** 2).sum(-1).mean()))  # predict the mean
-    print(f"BC {args.bc_steps} steps, pad {args.bc_pad}, seed {args.seed}: ridge readout of (cup - tip) xy from z, "
-          f"pooled over steps: RMSE {pooled * 100:.2f} cm (spread {spread * 100:.2f} cm)")
-    print("per step RMSE cm:", np.round(per_t * 100, 2).tolist())
-
+    z, rel = np.asarray(z).reshape(n, env.episode_length, -1), np.asarray(rel)
+    fit, val = int(n * 0.6), int(n * 0.75)
+    flat = lambda x: x.reshape(-1, x.shape[-1])
+    rmse = lambda sq: float(np.sqrt(sq.mean()))
+    lams = [10.0 ** k for k in range(-3, 3)]
+    print(f"BC {cfg.bc_steps} steps, pad {cfg.bc_pad}, {cfg.encoder} head, aux {cfg.bc_aux_weight:g}, "
+          f"seed {args.seed}: ridge readout of (cup - tip) xy from z")
+    for name, steps in (("approach", slice(4, 12)), ("insertion", slice(12, env.episode_length))):
+        zs, rs = z[:, steps], rel[:, steps]
+        val_err = [rmse(_ridge_squared_errors(flat(zs[:fit]), flat(rs[:fit]), flat(zs[fit:val]), flat(rs[fit:val]),
+                                              lam)) for lam in lams]
+        lam = lams[int(np.argmin(val_err))]
+        test = rmse(_ridge_squared_errors(flat(zs[:val]), flat(rs[:val]), flat(zs[val:]), flat(rs[val:]), lam))
+        spread = rmse(((rs[val:] - rs[:val].mean((0, 1))) ** 2).sum(-1))  # predict the mean
+        print(f"  {name} (steps {steps.start}-{steps.stop - 1}): RMSE {test * 100:.2f} cm "
+              f"(predicting the mean: {spread * 100:.2f} cm; ridge weight {lam:g})")
 
 if __name__ == "__main__":
     main()

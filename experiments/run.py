@@ -35,6 +35,10 @@ def parse_args(argv=None):
     p.add_argument("--bc-steps", type=int, default=None, help="BC pretraining steps (default: per task)")
     p.add_argument("--bc-batch", type=int, default=32, help="BC batch size")
     p.add_argument("--bc-pad", type=int, default=None, help="BC random-shift pad in pixels (default: per task)")
+    p.add_argument("--encoder", default=None, choices=("dense", "keypoints"),
+                   help="encoder head: the paper's dense layer or a spatial-softmax keypoint layer (default: per task)")
+    p.add_argument("--bc-aux", type=float, default=None,
+                   help="weight of BC's remaining-motion target, 0 = the paper's BC (default: per task)")
     p.add_argument("--seed-frames", type=int, default=260, help="online frames before the first update")
     p.add_argument("--schedule", default="rounds", choices=("rounds", "interleaved"),
                    help="updates after each round of P episodes, or during them (with --parallel-envs 1: "
@@ -69,6 +73,8 @@ def parse_args(argv=None):
         p.error("--resume and --overwrite exclude each other")
     if args.bc_pad is not None and args.bc_pad < 0:
         p.error("--bc-pad must be >= 0")
+    if args.bc_aux is not None and args.bc_aux < 0:
+        p.error("--bc-aux must be >= 0")
     for name in ("frames", "parallel_envs", "eval_every", "chunk", "bc_batch", "ddpg_hidden", "ddpg_batch"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")

@@ -61,10 +61,10 @@ def main(argv=None):
     seeds = [int(s) for s in args.seeds.split(",") if s]
     ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}
     top_over = {k: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if not k.startswith("ddpg.")}
-    bc_steps = top_over.pop("bc_steps", pipeline.BC_STEPS.get(env.name, 1000))
-    bc_pad = top_over.pop("bc_pad", pipeline.BC_PAD.get(env.name, 4))
+    recipe = pipeline.bc_recipe(env.name, *(top_over.pop(k, None) for k in ("bc_steps", "bc_pad", "encoder",
+                                                                             "bc_aux_weight")))
     cfg = TrainConfig(method="fish", base=env.task.base_policy, reward=args.reward, frames=args.frames,
-                      bc_steps=bc_steps, bc_pad=bc_pad, observation=args.observation,
+                      observation=args.observation, **recipe,
                       ddpg=pipeline.ddpg_defaults(env.name).replace(**ddpg_over)).replace(**top_over)
     fns, train_demos = common.env_fns(env), common.as_train_demos(demos)
     if args.observation == "state":
@@ -99,7 +99,7 @@ def main(argv=None):
             f.write(json.dumps({"overrides": args.overrides, "reward": args.reward, "seeds": seeds,
                                 "observation": args.observation,
                                 "base_val_success": float(np.asarray(base["success"]).mean()),
-                                "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad},
+                                "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad, "encoder": cfg.encoder, "aux": cfg.bc_aux_weight},
                                 "final": final.tolist(), "last3": float(last3),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")
 

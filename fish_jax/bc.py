@@ -1,4 +1,11 @@
-"""Phase 1: behaviour cloning of encoder + BC head on the demos (MSE, random shift)."""
+"""Phase 1: behaviour cloning of encoder + BC head on the demos (MSE, random shift).
+
+Optionally (`aux_weight > 0`) a linear head on z also regresses each frame's
+*remaining motion*: the sum of the demo's actions from that frame to the episode's end,
+i.e. where the demo's end effector is still going to move.  With delta-position actions
+that is the offset from the tip to the goal, so the encoder is asked to represent it
+continuously rather than only to recognise the demo and the phase; it needs nothing
+beyond the demos.  See ARCHITECTURE.md, "BC recipe"."""
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -24,14 +31,20 @@ class BCHead(nn.Module):
 
 
 class BCPolicy(nn.Module):
-    """Encoder followed by the BC head; `encode` gives features only."""
+    """Encoder followed by the BC head; `encode` gives features only.
+    `encoder_head`: "dense" (the paper's) or "keypoints" (see fish_jax.encoder);
+    `remaining_head`: add the linear remaining-motion head (module doc)."""
     action_dim: int
     feature_dim: int = 512
     hidden: int = 1024
+    encoder_head: str = "dense"
+    remaining_head: bool = False
 
     def setup(self):
-        self.encoder = Encoder(feature_dim=self.feature_dim)
+        self.encoder = Encoder(feature_dim=self.feature_dim, head=self.encoder_head)
         self.head = BCHead(self.action_dim, self.hidden)
+        if self.remaining_head:
+            self.remaining = nn.Dense(self.action_dim)
 
     def __call__(self, obs):
         return self.head(self.encoder(obs))
@@ -42,6 +55,11 @@ class BCPolicy(nn.Module):
     def act_from_features(self, z):
         return self.head(z)
 
+    def act_and_remaining(self, obs):
+        """(action, predicted remaining motion or None); also what `bc_init` initialises through."""
+        z = self.encoder(obs)
+        return self.head(z), (self.remaining(z) if self.remaining_head else None)
+
 
 class BCState(NamedTuple):
     params: dict
@@ -50,38 +68,53 @@ class BCState(NamedTuple):
 
 
 def bc_init(rng, model: BCPolicy, obs_shape, lr: float = 1e-4) -> BCState:
-    params = model.init(rng, jnp.zeros((1,) + tuple(obs_shape), jnp.uint8))
+    params = model.init(rng, jnp.zeros((1,) + tuple(obs_shape), jnp.uint8), method=BCPolicy.act_and_remaining)
     return BCState(params, optax.adam(lr).init(params), jnp.zeros((), jnp.int32))
 
 
-def bc_loss(params, model: BCPolicy, obs, actions):
-    return jnp.mean((model.apply(params, obs) - actions) ** 2)
+def bc_loss(params, model: BCPolicy, obs, actions, remaining=None, aux_weight: float = 0.0):
+    """Action MSE, plus `aux_weight` x the remaining-motion MSE when the model has that head."""
+    act, rem = model.apply(params, obs, method=BCPolicy.act_and_remaining)
+    loss = jnp.mean((act - actions) ** 2)
+    if rem is not None and aux_weight > 0:
+        loss = loss + aux_weight * jnp.mean((rem - remaining) ** 2)
+    return loss
 
 
-def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e-4, pad: int = 4):
+def remaining_motion(actions):
+    """Sum of each frame's remaining actions, [..., T, A] -> [..., T, A] (reverse cumsum over T)."""
+    return jnp.flip(jnp.cumsum(jnp.flip(actions, -2), -2), -2)
+
+
+def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e-4, pad: int = 4,
+              remaining=None, aux_weight: float = 0.0):
     """One Adam step on a batch with random-shift augmentation; returns (state, loss)."""
     obs = random_shift(rng, obs, pad)
-    loss, g = jax.value_and_grad(bc_loss)(state.params, model, obs, actions)
+    loss, g = jax.value_and_grad(bc_loss)(state.params, model, obs, actions, remaining, aux_weight)
     upd, opt = optax.adam(lr).update(g, state.opt_state, state.params)
     return BCState(optax.apply_updates(state.params, upd), opt, state.step + 1), loss
 
 
 def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, batch_size: int = 64,
-                lr: float = 1e-4, pad: int = 4):
+                lr: float = 1e-4, pad: int = 4, aux_weight: float = 0.0):
     """BC on demos: pixels uint8[N, T+1, H, W, C], actions [N, T, A] -> (params, losses [steps]).
 
     Pairs (o_t, a_t) for t < T are sampled uniformly; a pure scan, vmappable over rng.
+    `aux_weight` weighs the remaining-motion target (module doc; needs `model.remaining_head`).
     """
+    if aux_weight > 0 and not model.remaining_head:
+        raise ValueError("aux_weight > 0 needs a BCPolicy with remaining_head=True")
     n, t, a = actions.shape
     obs = pixels[:, :t].reshape((n * t,) + pixels.shape[2:])
     acts = actions.reshape(n * t, a)
+    rem = remaining_motion(actions).reshape(n * t, a)
     k_init, k_loop = jax.random.split(rng)
     state = bc_init(k_init, model, obs.shape[1:], lr)
 
     def body(s, key):
         k1, k2 = jax.random.split(key)
         idx = jax.random.randint(k1, (batch_size,), 0, n * t)
-        s, loss = bc_update(s, model, obs[idx], acts[idx], k2, lr, pad)
+        s, loss = bc_update(s, model, obs[idx], acts[idx], k2, lr, pad, rem[idx], aux_weight)
         return s, loss
 
     state, losses = jax.lax.scan(body, state, jax.random.split(k_loop, steps))

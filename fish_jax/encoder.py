@@ -23,6 +23,12 @@ Why ``impl="fast"`` is fast on CPU (measured on 2 cores, batch 64):
     space-to-depth (84x84xC -> 42x42x4C), which gives the uniform 42-wide
     flat layout for all four layers.
 All math is float32; outputs match ``impl="conv"`` to ~1e-5.
+
+``head="keypoints"`` replaces flatten -> Dense -> LayerNorm -> tanh by a spatial softmax
+(Levine et al. 2016): each of the last conv's channels, scaled by a learned inverse
+temperature, is a distribution over the 35x35 grid whose expected (x, y) in [-1, 1] is
+one keypoint, so z = (x_1..x_C, y_1..y_C) has 2C dimensions.  Keypoints move
+continuously with the objects they track; see ARCHITECTURE.md for why peg-in-cup uses it.
 """
 from __future__ import annotations
 
@@ -33,7 +39,16 @@ import jax.numpy as jnp
 import flax.linen as nn
 from jax import lax
 
-__all__ = ["Encoder", "random_shift"]
+__all__ = ["Encoder", "HEADS", "encoder_feature_dim", "random_shift"]
+
+HEADS = ("dense", "keypoints")
+
+
+def encoder_feature_dim(head: str, feature_dim: int = 512, num_filters: int = 32) -> int:
+    """Width of z: `feature_dim` for the paper's dense head, 2 x filters for keypoints."""
+    if head not in HEADS:
+        raise ValueError(f"unknown encoder head {head!r}; valid: {', '.join(HEADS)}")
+    return feature_dim if head == "dense" else 2 * num_filters
 
 
 class _ConvParams(nn.Module):
@@ -86,7 +101,7 @@ def _flat_conv(x, w, b, row_width):
 
 
 def _fast_conv_stack(x, convs):
-    """x float [b, 84, 84, C] -> [b, 35*35*32] via the flat full-width formulation."""
+    """x float [b, 84, 84, C] -> [b, 35, 35, 32] via the flat full-width formulation."""
     bsz = x.shape[0]
     xs = _space_to_depth(x)
     hh, ww = xs.shape[1], xs.shape[2]
@@ -98,8 +113,15 @@ def _fast_conv_stack(x, convs):
     oh = hh - 1 - 2 * len(rest)
     ow = ww - 1 - 2 * len(rest)
     h = jnp.pad(h, ((0, bsz * hh * ww - h.shape[0]), (0, 0)))
-    h = h.reshape(bsz, hh, ww, h.shape[-1])[:, :oh, :ow]
-    return h.reshape(bsz, -1)
+    return h.reshape(bsz, hh, ww, h.shape[-1])[:, :oh, :ow]
+
+
+def spatial_softmax(h, inverse_temperature):
+    """h [b, H, W, C] -> expected (x, y) in [-1, 1] per channel, [b, 2C] (all x, then all y)."""
+    b, hh, ww, c = h.shape
+    att = jax.nn.softmax(h.reshape(b, hh * ww, c) * inverse_temperature, axis=1).reshape(b, hh, ww, c)
+    xs, ys = jnp.linspace(-1.0, 1.0, ww), jnp.linspace(-1.0, 1.0, hh)
+    return jnp.concatenate([jnp.einsum("bhwc,w->bc", att, xs), jnp.einsum("bhwc,h->bc", att, ys)], -1)
 
 
 class Encoder(nn.Module):
@@ -107,13 +129,17 @@ class Encoder(nn.Module):
 
     impl="fast": chunked flat-matmul convolutions (fast on CPU, see module doc);
     impl="conv": plain flax nn.Conv reference. Both share one parameter pytree
-    (Conv_0..Conv_3, Dense_0, LayerNorm_0), so params are interchangeable.
+    (Conv_0..Conv_3, then Dense_0 + LayerNorm_0 or the keypoints' inverse_temperature),
+    so params are interchangeable between impls.
+    head="dense": the paper's (z has feature_dim); "keypoints": spatial softmax (z has
+    2 x num_filters; feature_dim is unused).
     ``chunk`` = images per lax.map step of the fast conv stack.
     """
     feature_dim: int = 512
     impl: str = "fast"
     num_filters: int = 32
     chunk: int = 4
+    head: str = "dense"
 
     @nn.compact
     def __call__(self, obs):
@@ -128,7 +154,6 @@ class Encoder(nn.Module):
                 h = nn.Conv(nf, (3, 3), strides=(2, 2) if i == 0 else (1, 1),
                             padding="VALID", name=f"Conv_{i}")(h)
                 h = nn.relu(h)
-            h = h.reshape(bsz, -1)
         elif self.impl == "fast":
             if hgt % 2 or wid % 2:
                 raise ValueError("impl='fast' needs even H and W")
@@ -139,13 +164,18 @@ class Encoder(nn.Module):
             xp = jnp.pad(x, ((0, pad), (0, 0), (0, 0), (0, 0))) if pad else x
             xp = xp.reshape(nchunks, ch, hgt, wid, cin)
             h = lax.map(lambda xc: _fast_conv_stack(xc, convs), xp)
-            h = h.reshape(nchunks * ch, -1)[:bsz]
+            h = h.reshape((nchunks * ch,) + h.shape[2:])[:bsz]
         else:
             raise ValueError(f"unknown impl {self.impl!r}")
-        h = nn.Dense(self.feature_dim, name="Dense_0")(h)
-        h = nn.LayerNorm(name="LayerNorm_0")(h)
-        h = jnp.tanh(h)
-        return h.reshape(lead + (self.feature_dim,))
+        dim = encoder_feature_dim(self.head, self.feature_dim, nf)
+        if self.head == "keypoints":
+            # Initial temperature 0.1: ReLU maps of O(1) give peaked but not one-hot attention.
+            inv_t = self.param("inverse_temperature", nn.initializers.constant(10.0), (nf,), jnp.float32)
+            h = spatial_softmax(h, inv_t)
+        else:
+            h = nn.Dense(self.feature_dim, name="Dense_0")(h.reshape(bsz, -1))
+            h = jnp.tanh(nn.LayerNorm(name="LayerNorm_0")(h))
+        return h.reshape(lead + (dim,))
 
 
 def random_shift(rng, images, pad: int = 4):

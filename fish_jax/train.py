@@ -24,6 +24,7 @@ from flax import struct
 from fish_jax import base as base_lib
 from fish_jax import ddpg
 from fish_jax.bc import BCPolicy, pretrain_bc
+from fish_jax.encoder import HEADS, encoder_feature_dim
 from fish_jax.ot import auto_reward_scale, ot_rewards
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
@@ -75,9 +76,12 @@ class TrainConfig:
     bc_steps: int = struct.field(pytree_node=False, default=1000)
     bc_batch: int = struct.field(pytree_node=False, default=32)  # the CLI default too
     knn_k: int = struct.field(pytree_node=False, default=5)
-    feature_dim: int = struct.field(pytree_node=False, default=512)
+    feature_dim: int = struct.field(pytree_node=False, default=512)  # dense head; keypoints: 2 x filters
+    encoder: str = struct.field(pytree_node=False, default="dense")  # encoder head: dense | keypoints
     bc_pad: int = struct.field(pytree_node=False, default=4)  # random-shift augmentation, pixels
     bc_lr: float = 1e-4
+    # Weight of BC's auxiliary remaining-motion target (fish_jax.bc; 0 = the paper's BC).
+    bc_aux_weight: float = struct.field(pytree_node=False, default=0.0)
     reward_scale_target: float = 10.0
     ddpg: ddpg.DDPGConfig = ddpg.DDPGConfig()
 
@@ -131,6 +135,10 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         if "bc" in (config.method, config.base):
             raise ConfigError("observation='state' has no BC encoder or head: use a vinn or openloop base")
         config = config.replace(feature_dim=int(demos.pixels.shape[-1]))
+    elif config.encoder not in HEADS:
+        raise ConfigError(f"unknown encoder head {config.encoder!r}; valid: {', '.join(HEADS)}")
+    else:
+        config = config.replace(feature_dim=encoder_feature_dim(config.encoder, config.feature_dim))
     # The paper tiles a_b (and a_r) so the actions are not drowned by 512-d features; keep
     # that ratio for other widths (8-d state features under tile 100 drown the features).
     width = config.feature_dim / PAPER_FEATURE_DIM
@@ -141,7 +149,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     mask = jnp.asarray(env_fns.guide_mask, jnp.float32)
     eval_placements = jnp.asarray(env_fns.eval_placements, jnp.float32)
     demo_pixels, demo_actions = jnp.asarray(demos.pixels), jnp.asarray(demos.actions, jnp.float32)
-    model = BCPolicy(action_dim=A, feature_dim=config.feature_dim)
+    model = BCPolicy(action_dim=A, feature_dim=config.feature_dim, encoder_head=config.encoder,
+                     remaining_head=config.bc_aux_weight > 0)
     dcfg = config.ddpg
     base_kind = {"fish": config.base, "openloop": "openloop", "vinn": "vinn", "bc": "bc"}[config.method]
     updates_per_round = config.episode_frames // config.frames_per_update
@@ -151,7 +160,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         if config.observation == "state":
             return {}, jnp.zeros((0,))
         return pretrain_bc(rng, model, demo_pixels, demo_actions, steps=config.bc_steps,
-                           batch_size=config.bc_batch, lr=config.bc_lr, pad=config.bc_pad)
+                           batch_size=config.bc_batch, lr=config.bc_lr, pad=config.bc_pad,
+                           aux_weight=config.bc_aux_weight)
 
     def encode(bc_params, pixels):
         if config.observation == "state":

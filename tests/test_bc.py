@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fish_jax.bc import BCPolicy, bc_init, bc_update, pretrain_bc
+from fish_jax.bc import BCPolicy, bc_init, bc_loss, bc_update, pretrain_bc, remaining_motion
 
 H = 32
 
@@ -53,3 +53,33 @@ def test_bc_update_vmapped_equals_separate():
         np.testing.assert_allclose(float(loss), float(losses[i]), rtol=1e-5)
         for a, b in zip(jax.tree.leaves(single.params), jax.tree.leaves(jax.tree.map(lambda x: x[i], batched.params))):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+
+
+def test_keypoint_encoder_bc_fits_the_square():
+    """The spatial-softmax head locates the square well enough for BC to fit its position."""
+    pix, act = synthetic()
+    model = BCPolicy(action_dim=2, hidden=128, encoder_head="keypoints")
+    params, _ = jax.jit(lambda k: pretrain_bc(k, model, pix, act, steps=400, batch_size=16, lr=1e-3, pad=0))(
+        jax.random.PRNGKey(0))
+    mse = float(jnp.mean((model.apply(params, pix[:, :-1].reshape(-1, H, H, 3)) - act.reshape(-1, 2)) ** 2))
+    assert mse < 0.02 < float(jnp.var(act)), mse
+
+
+def test_remaining_motion_is_the_sum_of_the_remaining_actions():
+    a = jax.random.normal(jax.random.PRNGKey(0), (2, 5, 3))
+    brute = np.stack([np.asarray(a[:, t:]).sum(1) for t in range(5)], 1)
+    np.testing.assert_allclose(remaining_motion(a), brute, rtol=1e-5, atol=1e-6)
+
+
+def test_aux_loss_adds_the_weighted_remaining_motion_error():
+    pix, act = synthetic(seed=2)
+    model = BCPolicy(action_dim=2, feature_dim=32, hidden=64, remaining_head=True)
+    params = bc_init(jax.random.PRNGKey(0), model, (H, H, 3)).params
+    obs, acts, rem = pix[:, 0], act[:, 0], remaining_motion(act)[:, 0]
+    a, r = model.apply(params, obs, method=BCPolicy.act_and_remaining)
+    expect = float(jnp.mean((a - acts) ** 2) + 0.5 * jnp.mean((r - rem) ** 2))
+    np.testing.assert_allclose(float(bc_loss(params, model, obs, acts, rem, 0.5)), expect, rtol=1e-5)
+    np.testing.assert_allclose(float(bc_loss(params, model, obs, acts, rem, 0.0)),
+                               float(jnp.mean((a - acts) ** 2)), rtol=1e-5)
+    with pytest.raises(ValueError, match="remaining_head"):
+        pretrain_bc(jax.random.PRNGKey(0), BCPolicy(action_dim=2), pix, act, steps=1, aux_weight=1.0)

@@ -71,3 +71,33 @@ def test_random_shift():
     # vmappable over keys
     outs = jax.vmap(random_shift, in_axes=(0, None))(jax.random.split(key, 2), imgs[0])
     assert outs.shape == (2,) + imgs.shape[1:]
+
+
+def test_keypoints_head_fast_matches_conv_and_has_2c_features(setup):
+    obs = setup[0]
+    fast, conv = Encoder(impl="fast", chunk=2, head="keypoints"), Encoder(impl="conv", head="keypoints")
+    params = fast.init(jax.random.PRNGKey(0), obs)
+    assert set(params["params"]) == {"Conv_0", "Conv_1", "Conv_2", "Conv_3", "inverse_temperature"}
+    assert jax.tree.structure(conv.init(jax.random.PRNGKey(0), obs)) == jax.tree.structure(params)
+    yf, yc = jax.jit(fast.apply)(params, obs), jax.jit(conv.apply)(params, obs)
+    assert yf.shape == (B, 64) and np.all(np.abs(yf) <= 1.0)
+    np.testing.assert_allclose(yf, yc, rtol=1e-4, atol=1e-5)
+    loss = lambda m: (lambda p: jnp.sum(m.apply(p, obs) * jnp.linspace(-1, 1, 64)))
+    for a, b in zip(jax.tree.leaves(jax.jit(jax.grad(loss(fast)))(params)),
+                    jax.tree.leaves(jax.jit(jax.grad(loss(conv)))(params))):
+        np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4 * float(jnp.abs(b).max()) + 1e-7)
+
+
+def test_spatial_softmax_finds_a_peak():
+    from fish_jax.encoder import spatial_softmax
+    h = jnp.zeros((1, 35, 35, 2)).at[0, 5, 30, 0].set(1.0).at[0, 17, 0, 1].set(1.0)
+    z = spatial_softmax(h, jnp.array([50.0, 50.0]))
+    # channel 0's peak at (row 5, col 30), channel 1's at (row 17, col 0); grid spans [-1, 1]
+    np.testing.assert_allclose(z[0], [30 / 17 - 1, -1.0, 5 / 17 - 1, 0.0], atol=1e-4)
+    flat = spatial_softmax(h, jnp.array([0.0, 0.0]))  # zero inverse temperature: uniform, centre
+    np.testing.assert_allclose(flat, 0.0, atol=1e-6)
+
+
+def test_unknown_head_is_refused(setup):
+    with pytest.raises(ValueError, match="valid: dense, keypoints"):
+        Encoder(head="pooled").init(jax.random.PRNGKey(0), setup[0])

@@ -39,3 +39,18 @@ def test_action_tiles_keep_the_papers_ratio_to_the_feature_width(peg_env):
     assert first(carry.agent.actor) == 8 + 2 * 3
     critic_in = {k: v["kernel"].shape[0] for k, v in carry.agent.critic["params"].items() if k.endswith("_0")}
     assert set(critic_in.values()) == {8 + 1 * 3 + 1 * 3}, critic_in
+
+
+def test_keypoint_encoder_sets_the_feature_width(peg_env, peg_demos):
+    """The keypoint head's z is 2 x 32 wide: make_train sizes VINN's keys, the actor and the tiles to it."""
+    fns = common.env_fns(peg_env)
+    cfg = TrainConfig(encoder="keypoints", frames=40, parallel_envs=2, bc_steps=1, bc_batch=2,
+                      ddpg=ddpg.DDPGConfig(hidden=8, batch_size=4))
+    program = make_train(fns, common.as_train_demos(peg_demos), cfg)
+    bc = jax.eval_shape(program.pretrain, jax.random.PRNGKey(0))[0]
+    carry, ctx = jax.eval_shape(program.init, jax.random.PRNGKey(0), bc)
+    assert ctx["demo_feats"].shape[-1] == 64
+    first = lambda p: jax.tree.leaves(p["params"]["Dense_0"])[-1].shape[0]
+    assert first(carry.agent.actor) == 64 + 12 * 3  # tiles 100 x 64/512 -> 12
+    with pytest.raises(ConfigError, match="valid: dense, keypoints"):
+        make_train(fns, common.as_train_demos(peg_demos), TrainConfig(encoder="pooled"))
