@@ -89,6 +89,8 @@ def test_bad_input(tmp_path, capsys, cache, full_run):
     _fails(["--task", "nope", "--out", out], capsys, "peg_in_cup")
     _fails(["--method", "nope", "--out", out], capsys, "fish, openloop, vinn, bc")
     _fails(["--bc-pad", "-1", "--out", out], capsys, "--bc-pad must be >= 0")
+    _fails(["--bc-aux", "-1", "--out", out], capsys, "--bc-aux must be >= 0")
+    _fails(["--encoder", "pooled", "--out", out], capsys, "invalid choice")
     assert not os.path.exists(out)
     existing = tmp_path / "existing"
     existing.mkdir()
