@@ -88,5 +88,6 @@ def main(argv=None):
         print(f"  {name} (steps {steps.start}-{steps.stop - 1}): RMSE {test * 100:.2f} cm "
               f"(predicting the mean: {spread * 100:.2f} cm; ridge weight {lam:g})")
 
+
 if __name__ == "__main__":
     main()

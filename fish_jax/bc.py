@@ -5,7 +5,7 @@ Optionally (`aux_weight > 0`) a linear head on z also regresses each frame's
 i.e. where the demo's end effector is still going to move.  With delta-position actions
 that is the offset from the tip to the goal, so the encoder is asked to represent it
 continuously rather than only to recognise the demo and the phase; it needs nothing
-beyond the demos.  See ARCHITECTURE.md, "BC recipe"."""
+beyond the demos.  See ARCHITECTURE.md, "Encoder head and BC's remaining-motion target"."""
 from __future__ import annotations
 
 from typing import NamedTuple

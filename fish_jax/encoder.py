@@ -26,9 +26,10 @@ All math is float32; outputs match ``impl="conv"`` to ~1e-5.
 
 ``head="keypoints"`` replaces flatten -> Dense -> LayerNorm -> tanh by a spatial softmax
 (Levine et al. 2016): each of the last conv's channels, scaled by a learned inverse
-temperature, is a distribution over the 35x35 grid whose expected (x, y) in [-1, 1] is
-one keypoint, so z = (x_1..x_C, y_1..y_C) has 2C dimensions.  Keypoints move
-continuously with the objects they track; see ARCHITECTURE.md for why peg-in-cup uses it.
+temperature, is a distribution over its grid (35x35 for 84x84 input) whose expected
+(x, y) in [-1, 1] is one keypoint, so z = (x_1..x_C, y_1..y_C) has 2C dimensions.
+Keypoints move continuously with the objects they track; ARCHITECTURE.md ("Encoder
+head") says what that changed on peg-in-cup.
 """
 from __future__ import annotations
 
