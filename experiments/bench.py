@@ -415,7 +415,8 @@ def markdown(results: dict, notes: str = "") -> str:
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__)
     p.add_argument("--quick", action="store_true", help="small sizes (for the test suite)")
-    p.add_argument("--only", default=None, help="comma list of: render,env,ot,encoder,seeds,round")
+    p.add_argument("--only", default=None, help="comma list of: render,env,ot,encoder,seeds,round (writes "
+                   "benchmarks_partial.json and BENCHMARKS_partial.md; the full run's files stay)")
     p.add_argument("--out", default=None, help="directory for the JSON and markdown (default: repo root)")
     p.add_argument("--e2e", action="store_true", help="FISH end to end (5 seeds) instead of 1-5")
     args = p.parse_args(argv)
@@ -439,7 +440,8 @@ def main(argv=None):
     fns = {"render": bench_render, "env": bench_env, "ot": bench_ot, "encoder": bench_encoder, "seeds": bench_seeds,
            "round": bench_round}
     results = {"machine": machine_info(), "quick": args.quick}
-    tag = "_quick" if args.quick else ""
+    # A partial run (--only) must not replace the full run's files: its own, printed too.
+    tag = "_quick" if args.quick else ("_partial" if args.only else "")
     for n in names:
         t0 = time.time()
         print(f"[bench] {n} ...", file=sys.stderr, flush=True)
@@ -447,7 +449,7 @@ def main(argv=None):
         results[n]["bench_wall_s"] = time.time() - t0
         with open(os.path.join(out, f"benchmarks{tag}.json"), "w") as f:  # after each, so partial runs keep data
             json.dump(results, f, indent=2)
-    md_path = os.path.join(out, "BENCHMARKS.md" if not args.quick else "BENCHMARKS_quick.md")
+    md_path = os.path.join(out, f"BENCHMARKS{tag}.md")
     notes = ""
     if os.path.exists(md_path):
         with open(md_path) as f:
