@@ -40,7 +40,7 @@ import jax.numpy as jnp
 import flax.linen as nn
 from jax import lax
 
-__all__ = ["Encoder", "HEADS", "encoder_feature_dim", "random_shift"]
+__all__ = ["Encoder", "HEADS", "encoder_feature_dim", "random_shift", "spatial_softmax"]
 
 HEADS = ("dense", "keypoints")
 
