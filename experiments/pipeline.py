@@ -32,6 +32,8 @@ def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None) -> dict:
     return dict(bc_steps=steps or BC_STEPS.get(task, 1000), encoder=encoder,
                 bc_pad=BC_PAD.get((task, encoder), 4) if pad is None else pad,
                 bc_aux_weight=float(BC_AUX.get(task, 0.0) if aux is None else aux))
+
+
 DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
 # Persistent (AR(1)) exploration noise of the base policy's error scale; the paper's is
 # i.i.d. with std 0.1 (DDPGConfig's defaults).  See ARCHITECTURE.md, "Phase-2 exploration".
@@ -99,9 +101,10 @@ def config_record(args, cfg: TrainConfig, demos) -> dict:
 def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     """BC params per seed, from the cache where present (keyed by task, seed, recipe, demos)."""
     digest = common.demos_digest(demos)
-    head = ("" if cfg.encoder == "dense" else f"_{cfg.encoder}") + (f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else "")
+    variant = "" if cfg.encoder == "dense" else f"_{cfg.encoder}"  # the paper's recipe keeps the old names
+    variant += f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else ""
     paths = [os.path.join(cache_dir, env.name,
-                          f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_pad{cfg.bc_pad}{head}_{digest}")
+                          f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_pad{cfg.bc_pad}{variant}_{digest}")
              for s in seeds]
     missing = [i for i, p in enumerate(paths) if not os.path.exists(p)]
     like = jax.eval_shape(program.pretrain, k_bc[0])

@@ -36,6 +36,7 @@ def main(argv=None):
     from envs.peg_in_cup import tip_position
     from experiments import common, pipeline
     from fish_jax.bc import BCPolicy
+    from fish_jax.encoder import HEADS
     from fish_jax.train import TrainConfig, make_train
 
     p = argparse.ArgumentParser(prog="python -m experiments.probe", description=__doc__,
@@ -43,7 +44,7 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--bc-steps", type=int, default=None, help="default: the task's recipe")
     p.add_argument("--bc-pad", type=int, default=None, help="default: the task's recipe")
-    p.add_argument("--encoder", default=None, choices=("dense", "keypoints"), help="default: the task's recipe")
+    p.add_argument("--encoder", default=None, choices=HEADS, help="default: the task's recipe")
     p.add_argument("--bc-aux", type=float, default=None, help="default: the task's recipe")
     p.add_argument("--episodes", type=int, default=200)
     args = p.parse_args(argv)

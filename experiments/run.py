@@ -18,6 +18,7 @@ METHODS = ("fish", "openloop", "vinn", "bc", "reward-check")
 
 def parse_args(argv=None):
     import envs
+    from fish_jax.encoder import HEADS
     p = argparse.ArgumentParser(prog="python -m experiments.run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg_in_cup", help=f"one of: {', '.join(envs.TASKS)}")
@@ -35,7 +36,7 @@ def parse_args(argv=None):
     p.add_argument("--bc-steps", type=int, default=None, help="BC pretraining steps (default: per task)")
     p.add_argument("--bc-batch", type=int, default=32, help="BC batch size")
     p.add_argument("--bc-pad", type=int, default=None, help="BC random-shift pad in pixels (default: per task)")
-    p.add_argument("--encoder", default=None, choices=("dense", "keypoints"),
+    p.add_argument("--encoder", default=None, choices=HEADS,
                    help="encoder head: the paper's dense layer or a spatial-softmax keypoint layer (default: per task)")
     p.add_argument("--bc-aux", type=float, default=None,
                    help="weight of BC's remaining-motion target, 0 = the paper's BC (default: per task)")
