@@ -83,7 +83,9 @@ def _progress(msg):
 
 def build_config(args, env) -> TrainConfig:
     method = "fish" if args.method == "reward-check" else args.method
-    return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward, frames=args.frames,
+    return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward, ot_cost=args.ot_cost,
+                       ot_features=args.ot_features, ot_dims=args.ot_dims,
+                       frames=args.frames,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
                        **bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux),
                        seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,
@@ -126,7 +128,8 @@ def reward_check(args, env, demos, cfg, bc_params, keys, out):
     """The OT-reward check for every seed's encoder; saved as reward_check.json/png in `out`."""
     t0 = time.time()
     check = jax.jit(jax.vmap(make_reward_check(env, demos.pixels, demos.actions, knn_k=cfg.knn_k,
-                                                 encoder_head=cfg.encoder)))
+                                                 encoder_head=cfg.encoder, ot_cost=cfg.ot_cost,
+                                                 ot_features=cfg.ot_features)))
     rc = check(bc_params, jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys))
     rc = jax.tree.map(np.asarray, rc)
     per_seed = [summarize(jax.tree.map(lambda x: x[i], rc)) for i in range(len(keys))]

@@ -11,6 +11,9 @@ the seed's cached BC encoder (trained if missing) and fits a ridge readout from 
 (cup - tip) xy, separately for the approach (steps 4-11, where a residual can still
 steer) and the insertion (steps 12-19): 120 episodes to fit, 30 to choose the ridge
 weight, 50 to report RMSE, beside the RMSE of predicting the mean (the spread).
+With BC's remaining-motion head (`--bc-aux`), it also reports that head's own
+prediction, unfitted: the predicted remaining motion's xy times the action's step size,
+against the same (cup - tip) xy on the same 50 test episodes.
 """
 from __future__ import annotations
 
@@ -56,7 +59,8 @@ def main(argv=None):
     _, k_bc, _ = common.seed_keys([args.seed])
     bc = jax.tree.map(lambda x: x[0], pipeline.phase1(program, cfg, env, demos, [args.seed], k_bc,
                                                       common.DEFAULT_CACHE))
-    model = BCPolicy(env.action_size, cfg.feature_dim, encoder_head=cfg.encoder)
+    model = BCPolicy(env.action_size, cfg.feature_dim, encoder_head=cfg.encoder,
+                     remaining_head=cfg.bc_aux_weight > 0)
 
     def episode(placement, offset):
         s = env.reset(jax.random.PRNGKey(0), placement)
@@ -73,6 +77,10 @@ def main(argv=None):
     obs, rel = jax.jit(jax.vmap(episode))(placements, offsets)
     z = jax.jit(lambda o: model.apply(bc, o.reshape((-1,) + o.shape[-3:]), method=BCPolicy.encode))(obs)
     z, rel = np.asarray(z).reshape(n, env.episode_length, -1), np.asarray(rel)
+    head = None
+    if model.remaining_head:
+        rem = jax.jit(lambda f: model.apply(bc, f, method=BCPolicy.remaining_from_features))(z)
+        head = env.task.step_size * np.asarray(rem)[..., :2]
     fit, val = int(n * 0.6), int(n * 0.75)
     flat = lambda x: x.reshape(-1, x.shape[-1])
     rmse = lambda sq: float(np.sqrt(sq.mean()))
@@ -87,7 +95,9 @@ def main(argv=None):
         test = rmse(_ridge_squared_errors(flat(zs[:val]), flat(rs[:val]), flat(zs[val:]), flat(rs[val:]), lam))
         spread = rmse(((rs[val:] - rs[:val].mean((0, 1))) ** 2).sum(-1))  # predict the mean
         print(f"  {name} (steps {steps.start}-{steps.stop - 1}): RMSE {test * 100:.2f} cm "
-              f"(predicting the mean: {spread * 100:.2f} cm; ridge weight {lam:g})")
+              f"(predicting the mean: {spread * 100:.2f} cm; ridge weight {lam:g})"
+              + ("" if head is None else
+                 f"; remaining-motion head {rmse(((head[val:, steps] - rs[val:]) ** 2).sum(-1)) * 100:.2f} cm"))
 
 
 if __name__ == "__main__":

@@ -15,6 +15,7 @@ from envs import Env
 from fish_jax import base as base_lib
 from fish_jax.bc import BCPolicy
 from fish_jax.ot import ot_rewards
+from fish_jax.train import make_ot_view
 
 
 def _spearman(a, b):
@@ -24,7 +25,7 @@ def _spearman(a, b):
 
 def make_reward_check(env: Env, demo_pixels, demo_actions, *, n_placements: int = 8, n_perturbed: int = 6,
                       knn_k: int = 5, offset_scale: float = 0.2, feature_dim: int = 512,
-                      encoder_head: str = "dense"):
+                      encoder_head: str = "dense", ot_cost: str = "cosine", ot_features: str = "z"):
     """Returns check(bc_params, rng) -> dict of arrays (one jitted program; vmappable over params)."""
     model = BCPolicy(action_dim=env.action_size, feature_dim=feature_dim, encoder_head=encoder_head)
     mask = jnp.asarray(env.guide_mask)
@@ -34,6 +35,7 @@ def make_reward_check(env: Env, demo_pixels, demo_actions, *, n_placements: int 
     def check(bc_params, rng):
         enc = lambda px: model.apply(bc_params, px, method=BCPolicy.encode)
         demo_feats = jax.vmap(enc)(demo_pixels)
+        view = make_ot_view(demo_feats, ot_features)
         keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
         kp, ko = jax.random.split(rng)
         placements = env.sample_placements(kp, n_placements)
@@ -47,7 +49,7 @@ def make_reward_check(env: Env, demo_pixels, demo_actions, *, n_placements: int 
 
             states, _ = env.rollout(policy, placement)
             feats = enc(states.obs)
-            r, _ = ot_rewards(feats, demo_feats)
+            r, _ = ot_rewards(view(feats), view(demo_feats), cost=ot_cost)
             return r[1:].sum(), states.success[-1], -env.dense_reward(jax.tree.map(lambda x: x[-1], states)), states.obs
 
         kinds = jnp.concatenate([jnp.zeros(1), jnp.ones(1 + n_perturbed)]).astype(jnp.int32)

@@ -19,6 +19,8 @@ METHODS = ("fish", "openloop", "vinn", "bc", "reward-check")
 def parse_args(argv=None):
     import envs
     from fish_jax.encoder import HEADS
+    from fish_jax.ot import COSTS
+    from fish_jax.train import OT_FEATURES
     p = argparse.ArgumentParser(prog="python -m experiments.run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg_in_cup", help=f"one of: {', '.join(envs.TASKS)}")
@@ -30,6 +32,14 @@ def parse_args(argv=None):
     p.add_argument("--eval-placements", default=None, help=".npy [N, P] placements for the final evaluation")
     p.add_argument("--demos", default=None, help=".npz demos (default: the scripted expert's, cached)")
     p.add_argument("--reward", default="ot", choices=("ot", "oracle"), help="OT reward or privileged dense reward")
+    p.add_argument("--ot-cost", default="cosine", choices=COSTS,
+                   help="OT reward's cost between frame features: the paper's cosine or Euclidean")
+    p.add_argument("--ot-features", default="z", choices=OT_FEATURES,
+                   help="what the OT reward compares: z, or (keypoint encoder) the robot keypoints "
+                        "relative to the placed object's, roles read off the demos")
+    p.add_argument("--ot-dims", default=None,
+                   help="comma list of z's indices the OT reward compares (e.g. peg-in-cup's relative "
+                        "state features with --observation state: 2,5,6,7)")
     p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
                    help="state: the env's privileged state features in place of the BC encoder "
                         "(a perception-free diagnostic: no phase 1, no reward check, nothing rendered)")
@@ -74,6 +84,11 @@ def parse_args(argv=None):
         p.error("--resume and --overwrite exclude each other")
     if args.bc_pad is not None and args.bc_pad < 0:
         p.error("--bc-pad must be >= 0")
+    if args.ot_dims is not None:
+        try:
+            args.ot_dims = tuple(int(i) for i in args.ot_dims.split(",") if i.strip())
+        except ValueError:
+            p.error(f"--ot-dims must be a comma list of integers, got {args.ot_dims!r}")
     if args.bc_aux is not None and args.bc_aux < 0:
         p.error("--bc-aux must be >= 0")
     for name in ("frames", "parallel_envs", "eval_every", "chunk", "bc_batch", "ddpg_hidden", "ddpg_batch"):

@@ -55,6 +55,9 @@ class BCPolicy(nn.Module):
     def act_from_features(self, z):
         return self.head(z)
 
+    def remaining_from_features(self, z):
+        return self.remaining(z)
+
     def act_and_remaining(self, obs):
         """(action, predicted remaining motion or None); also what `bc_init` initialises through."""
         z = self.encoder(obs)

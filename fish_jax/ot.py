@@ -27,6 +27,7 @@ EPSILON = 0.01
 N_ITERS = 100
 ABSORB_EVERY = 10
 SOLVERS = ("scaling", "ott")
+COSTS = ("cosine", "euclidean")
 
 
 def cosine_cost(x: jax.Array, y: jax.Array) -> jax.Array:
@@ -34,6 +35,16 @@ def cosine_cost(x: jax.Array, y: jax.Array) -> jax.Array:
     xn = x / (jnp.linalg.norm(x, axis=-1, keepdims=True) + 1e-8)
     yn = y / (jnp.linalg.norm(y, axis=-1, keepdims=True) + 1e-8)
     return 1.0 - jnp.einsum("td,...sd->...ts", xn, yn)
+
+
+def euclidean_cost(x: jax.Array, y: jax.Array) -> jax.Array:
+    """C_ij = ||x_i - y_j|| for x [T, D], y [..., T', D] -> [..., T, T']."""
+    sq = (jnp.sum(x * x, -1)[:, None] + jnp.sum(y * y, -1)[..., None, :]
+          - 2.0 * jnp.einsum("td,...sd->...ts", x, y))
+    return jnp.sqrt(jnp.maximum(sq, 1e-12))
+
+
+_COST_FNS = {"cosine": cosine_cost, "euclidean": euclidean_cost}
 
 
 def sinkhorn_plan(cost: jax.Array, *, epsilon: float = EPSILON, n_iters: int = N_ITERS,
@@ -76,15 +87,18 @@ def _scaling_plan(cost, eps, n_iters):
 
 
 def ot_rewards(agent_feats: jax.Array, expert_feats: jax.Array, *, epsilon: float = EPSILON,
-               n_iters: int = N_ITERS, solver: str = "scaling"):
+               n_iters: int = N_ITERS, solver: str = "scaling", cost: str = "cosine"):
     """Per-frame OT rewards of one rollout against the best of N demos.
 
     agent_feats [T, D], expert_feats [N, T', D] (or [T', D]) -> (rewards [T], best_demo int).
-    Unscaled: multiply by the auto reward scale outside.
+    cost: "cosine" (the paper's) or "euclidean". Unscaled: multiply by the auto reward
+    scale outside.
     """
+    if cost not in _COST_FNS:
+        raise ValueError(f"unknown OT cost {cost!r}; valid: {', '.join(COSTS)}")
     if expert_feats.ndim == 2:
         expert_feats = expert_feats[None]
-    cost = cosine_cost(agent_feats, expert_feats)  # [N, T, T']
+    cost = _COST_FNS[cost](agent_feats, expert_feats)  # [N, T, T']
     plans = jax.vmap(lambda c: sinkhorn_plan(c, epsilon=epsilon, n_iters=n_iters, solver=solver))(cost)
     rewards = -jnp.sum(plans * cost, axis=-1)  # [N, T]
     best = jnp.argmax(rewards.sum(-1))

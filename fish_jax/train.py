@@ -19,18 +19,33 @@ from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from flax import struct
 
 from fish_jax import base as base_lib
 from fish_jax import ddpg
 from fish_jax.bc import BCPolicy, pretrain_bc
 from fish_jax.encoder import HEADS, encoder_feature_dim
-from fish_jax.ot import auto_reward_scale, ot_rewards
+from fish_jax.ot import COSTS, auto_reward_scale, ot_rewards
+from fish_jax.relational import keypoint_roles, relational_features
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
 METHODS = ("fish", "openloop", "vinn", "bc")
 SCHEDULES = ("rounds", "interleaved")
+OT_FEATURES = ("z", "relational")
 PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
+
+
+def make_ot_view(demo_feats, ot_features: str = "z", ot_dims=None) -> Callable:
+    """What the OT reward compares: z -> z, z[..., ot_dims], or relational keypoint features
+    (roles from the demo features [N, T, D]); the same view applies to rollout and demos."""
+    if ot_features == "relational":
+        roles = keypoint_roles(demo_feats)
+        return lambda z: relational_features(z, roles)
+    if ot_dims is not None:
+        idx = np.asarray(ot_dims)
+        return lambda z: z[..., idx]
+    return lambda z: z
 
 
 class ConfigError(ValueError):
@@ -61,6 +76,13 @@ class TrainConfig:
     method: str = struct.field(pytree_node=False, default="fish")
     base: str = struct.field(pytree_node=False, default="vinn")  # FISH's base: vinn | openloop | bc
     reward: str = struct.field(pytree_node=False, default="ot")  # ot | oracle
+    ot_cost: str = struct.field(pytree_node=False, default="cosine")  # fish_jax.ot.COSTS
+    # Indices of z the OT reward compares (None: all of z).  With observation="state" this
+    # picks privileged features, e.g. peg-in-cup's relative ones (ARCHITECTURE.md).
+    ot_dims: tuple | None = struct.field(pytree_node=False, default=None)
+    # "z", or "relational": the keypoint encoder's robot keypoints relative to the placed
+    # object, roles read off the demos (fish_jax.relational).
+    ot_features: str = struct.field(pytree_node=False, default="z")
     # "pixels": features from the BC encoder; "state": the env's `obs` already returns
     # privileged features, used as z as they are (a perception-free diagnostic; no phase 1).
     observation: str = struct.field(pytree_node=False, default="pixels")
@@ -122,6 +144,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"unknown method {config.method!r}; valid: {', '.join(METHODS)}")
     if config.reward not in ("ot", "oracle"):
         raise ConfigError(f"unknown reward {config.reward!r}; valid: ot, oracle")
+    if config.ot_cost not in COSTS:
+        raise ConfigError(f"unknown OT cost {config.ot_cost!r}; valid: {', '.join(COSTS)}")
     if config.schedule not in SCHEDULES:
         raise ConfigError(f"unknown schedule {config.schedule!r}; valid: {', '.join(SCHEDULES)}")
     round_frames = config.parallel_envs * int(env_fns.episode_length)
@@ -139,6 +163,16 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"unknown encoder head {config.encoder!r}; valid: {', '.join(HEADS)}")
     else:
         config = config.replace(feature_dim=encoder_feature_dim(config.encoder, config.feature_dim))
+    if config.ot_dims is not None and (not config.ot_dims or not all(
+            isinstance(i, int) and 0 <= i < config.feature_dim for i in config.ot_dims)):
+        raise ConfigError(f"ot_dims must be a non-empty tuple of feature indices in [0, {config.feature_dim}), "
+                          f"got {config.ot_dims!r}")
+    if config.ot_features not in OT_FEATURES:
+        raise ConfigError(f"unknown OT features {config.ot_features!r}; valid: {', '.join(OT_FEATURES)}")
+    if config.ot_features == "relational" and (config.observation != "pixels" or config.encoder != "keypoints"
+                                               or config.ot_dims is not None):
+        raise ConfigError("ot_features='relational' needs the keypoint encoder (pixels, encoder='keypoints') "
+                          "and no ot_dims")
     # The paper tiles a_b (and a_r) so the actions are not drowned by 512-d features; keep
     # that ratio for other widths (8-d state features under tile 100 drown the features).
     width = config.feature_dim / PAPER_FEATURE_DIM
@@ -232,7 +266,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     def episode_rewards(ctx, ep):
         if config.reward == "oracle":
             return ep["dense"]
-        frame_rewards, _ = jax.vmap(lambda z: ot_rewards(z, ctx["demo_feats"]))(ep["z"])
+        view = make_ot_view(ctx["demo_feats"], config.ot_features, config.ot_dims)
+        frame_rewards, _ = jax.vmap(lambda z: ot_rewards(view(z), view(ctx["demo_feats"]), cost=config.ot_cost))(ep["z"])
         return frame_rewards[:, 1:]  # the action at o_t is credited with o_{t+1}'s reward
 
     def evaluate(ctx, actor_params, placements, with_frames=False):

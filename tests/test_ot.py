@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fish_jax.ot import auto_reward_scale, cosine_cost, ot_rewards
+from fish_jax.ot import auto_reward_scale, cosine_cost, euclidean_cost, ot_rewards
 
 ot = pytest.importorskip("ot")
 
@@ -35,6 +35,34 @@ def test_matches_pot(t, tp, n, solver):
                                                                      jnp.asarray(np.stack(ys), jnp.float32))
     assert int(best) == best_ref
     np.testing.assert_allclose(np.asarray(r), ref[best_ref], atol=1e-4)
+
+
+@pytest.mark.parametrize("t,tp", [(25, 25), (15, 48)])
+def test_euclidean_cost_matches_pot(t, tp):
+    """ROT's sinkhorn_euclidean: the plain Euclidean distance (POT's metric="euclidean")."""
+    rng = np.random.default_rng(t + tp)
+    x = rng.normal(scale=0.3, size=(t, 64))
+    ys = [x[np.linspace(0, t - 1, tp).astype(int)] + rng.normal(scale=0.1 * (k + 1), size=(tp, 64)) for k in range(3)]
+    refs = []
+    for y in ys:
+        m = ot.dist(x, y, metric="euclidean")
+        p = ot.sinkhorn(np.full(t, 1 / t), np.full(tp, 1 / tp), m, reg=0.01, numItermax=100, stopThr=0.0)
+        refs.append(-(p * m).sum(1))
+    best_ref = int(np.array(refs).sum(1).argmax())
+    xj, yj = jnp.asarray(x, jnp.float32), jnp.asarray(np.stack(ys), jnp.float32)
+    np.testing.assert_allclose(np.asarray(euclidean_cost(xj, yj)[1]), ot.dist(x, ys[1], metric="euclidean"),
+                               rtol=1e-4, atol=1e-4)
+    r, best = jax.jit(lambda a, b: ot_rewards(a, b, cost="euclidean"))(xj, yj)
+    assert int(best) == best_ref
+    np.testing.assert_allclose(np.asarray(r), refs[best_ref], atol=1e-4)
+    # The cosine cost cannot see a pure rescaling of the demo; the Euclidean cost can.
+    r_cos_far, _ = ot_rewards(2 * yj[0], yj[0])
+    r_cos_same, _ = ot_rewards(yj[0], yj[0])
+    np.testing.assert_allclose(float(r_cos_far.sum()), float(r_cos_same.sum()), atol=1e-4)
+    r_euc_far, _ = ot_rewards(2 * yj[0], yj[0], cost="euclidean")
+    assert float(r_euc_far.sum()) < float(ot_rewards(yj[0], yj[0], cost="euclidean")[0].sum()) - 0.1
+    with pytest.raises(ValueError, match="valid: cosine, euclidean"):
+        ot_rewards(xj, yj, cost="l1")
 
 
 def test_vmap_grad_and_scale():

@@ -26,6 +26,14 @@ def test_config_errors(peg_env):
         make_train(fns, demos, TrainConfig(observation="state", base="bc"))
     with pytest.raises(ConfigError, match="valid: pixels, state"):
         make_train(fns, demos, TrainConfig(observation="depth"))
+    with pytest.raises(ConfigError, match="valid: cosine, euclidean"):
+        make_train(fns, demos, TrainConfig(observation="state", ot_cost="l2"))
+    with pytest.raises(ConfigError, match=r"ot_dims must be .* \[0, 8\)"):
+        make_train(fns, demos, TrainConfig(observation="state", ot_dims=(2, 8)))
+    with pytest.raises(ConfigError, match="valid: z, relational"):
+        make_train(fns, demos, TrainConfig(observation="state", ot_features="edges"))
+    with pytest.raises(ConfigError, match="needs the keypoint encoder"):
+        make_train(fns, demos, TrainConfig(observation="state", ot_features="relational"))
 
 
 

@@ -1,0 +1,59 @@
+"""Relational keypoint features for the OT reward, with keypoint roles read off the demos.
+
+The OT reward compares a rollout's frames with a demo's.  Features that locate things
+in the image make a rollout whose cup stands elsewhere than the demo's look unlike the
+demo even when it does the right thing (the peg is over *its* cup); what a rollout
+should match is the robot's position relative to the object it acts on.
+
+With the keypoint encoder (z = K keypoints' x then y, fish_jax.encoder), the demos say
+which keypoint is which, without labels:
+- a keypoint that moves along a demo tracks the robot: its motion score is its
+  temporal spread within a demo, averaged over demos;
+- a keypoint that differs between demos at their first frame, when the robot stands at
+  the same home pose in all of them, tracks the placed object: its placement score is
+  its spread across the demos' first frames.
+Robot weight = max(motion - placement, 0), object weight = max(placement - motion, 0),
+each normalised to sum to 1.  The features are the robot keypoints' offsets from the
+object keypoints' weighted centroid, each scaled by the square root of its robot weight,
+so the squared Euclidean distance between two frames' features is the robot-weighted
+mean squared difference of those offsets.  They do not change when the whole scene
+moves in the image.  Needs at least two demos with different placements.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["KeypointRoles", "keypoint_roles", "relational_features"]
+
+
+class KeypointRoles(NamedTuple):
+    robot: jax.Array  # [K], sums to 1
+    object: jax.Array  # [K], sums to 1
+
+
+def _keypoints(z):
+    """z [..., 2K] (all x, then all y) -> [..., K, 2]."""
+    k = z.shape[-1] // 2
+    return jnp.stack([z[..., :k], z[..., k:]], -1)
+
+
+def keypoint_roles(demo_feats: jax.Array) -> KeypointRoles:
+    """Robot and object weights per keypoint from demo features [N >= 2, T, 2K] (module doc)."""
+    if demo_feats.ndim != 3 or demo_feats.shape[0] < 2 or demo_feats.shape[-1] % 2:
+        raise ValueError(f"keypoint_roles needs [N >= 2 demos, T, 2K] features, got {demo_feats.shape}")
+    kp = _keypoints(demo_feats)  # [N, T, K, 2]
+    motion = jnp.linalg.norm(kp.std(1), axis=-1).mean(0)
+    placement = jnp.linalg.norm(kp[:, 0].std(0), axis=-1)
+    robot, obj = jnp.maximum(motion - placement, 0.0), jnp.maximum(placement - motion, 0.0)
+    return KeypointRoles(robot / jnp.maximum(robot.sum(), 1e-8), obj / jnp.maximum(obj.sum(), 1e-8))
+
+
+def relational_features(z: jax.Array, roles: KeypointRoles) -> jax.Array:
+    """z [..., 2K] -> [..., 2K]: sqrt(robot weight) x (keypoint - object centroid), flattened."""
+    kp = _keypoints(z)
+    centroid = jnp.einsum("...kd,k->...d", kp, roles.object)
+    rel = (kp - centroid[..., None, :]) * jnp.sqrt(roles.robot)[:, None]
+    return rel.reshape(z.shape)

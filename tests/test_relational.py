@@ -1,0 +1,53 @@
+"""Keypoint roles from demos and the relational OT features built on them."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fish_jax.relational import keypoint_roles, relational_features
+
+
+def _z(kp):
+    """[..., K, 2] keypoints -> the encoder's layout [..., 2K] (all x, then all y)."""
+    return jnp.concatenate([kp[..., 0], kp[..., 1]], -1)
+
+
+def _demos(n=3, t=21):
+    """Keypoints 0-1 on the robot (same home pose, moving to the object), 2-3 on the object
+    (placed per demo, still), 4-5 on the background (never move)."""
+    rng = np.random.default_rng(0)
+    obj = rng.uniform(-0.5, 0.5, (n, 2))
+    home = np.array([[0.0, -0.8], [0.1, -0.8]])
+    frac = np.linspace(0, 1, t)[None, :, None, None]
+    robot = home[None, None] + frac * (obj[:, None, None] - home[None, None])
+    objk = obj[:, None, None] + np.array([[0.0, 0.0], [0.05, 0.0]])[None, None]
+    objk = np.broadcast_to(objk, (n, t, 2, 2))
+    bg = np.broadcast_to(np.array([[0.9, 0.9], [-0.9, 0.9]]), (n, t, 2, 2))
+    return jnp.asarray(np.concatenate([robot, objk, bg], 2), jnp.float32)  # [n, t, 6, 2]
+
+
+def test_roles_from_demos():
+    roles = keypoint_roles(_z(_demos()))
+    robot, obj = np.asarray(roles.robot), np.asarray(roles.object)
+    np.testing.assert_allclose(robot.sum(), 1.0, atol=1e-6)
+    np.testing.assert_allclose(obj.sum(), 1.0, atol=1e-6)
+    assert robot[:2].min() > 0.3 and robot[2:].max() < 1e-5
+    assert obj[2:4].min() > 0.3 and obj[[0, 1, 4, 5]].max() < 1e-5
+    with pytest.raises(ValueError, match="N >= 2"):
+        keypoint_roles(_z(_demos())[:1])
+
+
+def test_features_see_the_relation_not_the_place():
+    kp = _demos()
+    roles = keypoint_roles(_z(kp))
+    f = jax.jit(relational_features)
+    frame = kp[0, 10]
+    moved_scene = frame + jnp.array([0.2, -0.1])  # everything shifts in the image
+    np.testing.assert_allclose(np.asarray(f(_z(moved_scene), roles)), np.asarray(f(_z(frame), roles)), atol=1e-6)
+    robot_off = frame.at[:2].add(jnp.array([0.1, 0.0]))  # the robot misses the object by 0.1
+    diff = f(_z(robot_off), roles) - f(_z(frame), roles)
+    np.testing.assert_allclose(float(jnp.linalg.norm(diff)), 0.1, rtol=1e-4)  # sqrt(sum of robot weights) = 1
+    batched = jax.vmap(lambda z: relational_features(z, roles))(_z(kp).reshape(-1, 12))
+    assert batched.shape == (kp.shape[0] * kp.shape[1], 12)
+    g = jax.grad(lambda z: relational_features(z, roles).sum())(_z(frame))
+    assert bool(jnp.isfinite(g).all())
