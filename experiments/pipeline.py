@@ -19,11 +19,13 @@ from fish_jax.ddpg import DDPGConfig
 from fish_jax.train import TrainConfig, make_train
 
 # Phase-1 recipe per task (defaults: 1000 steps, pad 4 and the dense head, the paper's);
-# see ARCHITECTURE.md, "BC recipe" and "Encoder head".
+# see ARCHITECTURE.md, "BC recipe", "Encoder head" and "What the OT reward must see".
 BC_STEPS = {"peg_in_cup": 1500}
-BC_ENCODER: dict = {}  # encoder head per task
+BC_ENCODER = {"peg_in_cup": "keypoints"}  # encoder head per task
 BC_PAD = {("peg_in_cup", "dense"): 20}  # random-shift pad per (task, encoder head)
-BC_AUX: dict = {}  # weight of the remaining-motion target per task
+BC_AUX = {"peg_in_cup": 1.0}  # weight of the remaining-motion target per task
+# OT reward per (task, encoder head) with pixels (defaults: z and the cosine cost, the paper's).
+OT_RECIPE = {("peg_in_cup", "keypoints"): dict(ot_features="relational", ot_cost="euclidean")}
 
 
 def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None) -> dict:
@@ -32,6 +34,13 @@ def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None) -> dict:
     return dict(bc_steps=steps or BC_STEPS.get(task, 1000), encoder=encoder,
                 bc_pad=BC_PAD.get((task, encoder), 4) if pad is None else pad,
                 bc_aux_weight=float(BC_AUX.get(task, 0.0) if aux is None else aux))
+
+
+def ot_recipe(task: str, encoder: str, observation: str = "pixels", features=None, cost=None) -> dict:
+    """The OT-reward TrainConfig fields for `task` and encoder head; arguments given override."""
+    recipe = OT_RECIPE.get((task, encoder), {}) if observation == "pixels" else {}
+    return dict(ot_features=features or recipe.get("ot_features", "z"),
+                ot_cost=cost or recipe.get("ot_cost", "cosine"))
 
 
 DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
@@ -83,11 +92,12 @@ def _progress(msg):
 
 def build_config(args, env) -> TrainConfig:
     method = "fish" if args.method == "reward-check" else args.method
-    return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward, ot_cost=args.ot_cost,
-                       ot_features=args.ot_features, ot_dims=args.ot_dims,
-                       frames=args.frames,
+    bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux)
+    features = args.ot_features or ("z" if args.ot_dims is not None else None)  # dims select from z
+    ot = ot_recipe(env.name, bc["encoder"], args.observation, features, args.ot_cost)
+    return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward, ot_dims=args.ot_dims,
+                       frames=args.frames, **bc, **ot,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
-                       **bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux),
                        seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,
                        ddpg=ddpg_defaults(env.name).replace(hidden=args.ddpg_hidden, batch_size=args.ddpg_batch))
 

@@ -32,11 +32,12 @@ def parse_args(argv=None):
     p.add_argument("--eval-placements", default=None, help=".npy [N, P] placements for the final evaluation")
     p.add_argument("--demos", default=None, help=".npz demos (default: the scripted expert's, cached)")
     p.add_argument("--reward", default="ot", choices=("ot", "oracle"), help="OT reward or privileged dense reward")
-    p.add_argument("--ot-cost", default="cosine", choices=COSTS,
-                   help="OT reward's cost between frame features: the paper's cosine or Euclidean")
-    p.add_argument("--ot-features", default="z", choices=OT_FEATURES,
+    p.add_argument("--ot-cost", default=None, choices=COSTS,
+                   help="OT reward's cost between frame features: the paper's cosine or Euclidean "
+                        "(default: per task and encoder)")
+    p.add_argument("--ot-features", default=None, choices=OT_FEATURES,
                    help="what the OT reward compares: z, or (keypoint encoder) the robot keypoints "
-                        "relative to the placed object's, roles read off the demos")
+                        "relative to the placed object's, roles read off the demos (default: per task and encoder)")
     p.add_argument("--ot-dims", default=None,
                    help="comma list of z's indices the OT reward compares (e.g. peg-in-cup's relative "
                         "state features with --observation state: 2,5,6,7)")

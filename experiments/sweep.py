@@ -63,6 +63,8 @@ def main(argv=None):
     top_over = {k: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if not k.startswith("ddpg.")}
     recipe = pipeline.bc_recipe(env.name, *(top_over.pop(k, None) for k in ("bc_steps", "bc_pad", "encoder",
                                                                              "bc_aux_weight")))
+    recipe.update(pipeline.ot_recipe(env.name, recipe["encoder"], args.observation,
+                                     *(top_over.pop(k, None) for k in ("ot_features", "ot_cost"))))
     cfg = TrainConfig(method="fish", base=env.task.base_policy, reward=args.reward, frames=args.frames,
                       observation=args.observation, **recipe,
                       ddpg=pipeline.ddpg_defaults(env.name).replace(**ddpg_over)).replace(**top_over)
@@ -100,6 +102,7 @@ def main(argv=None):
                                 "observation": args.observation,
                                 "base_val_success": float(np.asarray(base["success"]).mean()),
                                 "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad, "encoder": cfg.encoder, "aux": cfg.bc_aux_weight},
+                                "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
                                 "final": final.tolist(), "last3": float(last3),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")
 

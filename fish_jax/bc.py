@@ -56,6 +56,7 @@ class BCPolicy(nn.Module):
         return self.head(z)
 
     def remaining_from_features(self, z):
+        """Predicted remaining motion from features (needs `remaining_head`)."""
         return self.remaining(z)
 
     def act_and_remaining(self, obs):

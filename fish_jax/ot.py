@@ -98,9 +98,9 @@ def ot_rewards(agent_feats: jax.Array, expert_feats: jax.Array, *, epsilon: floa
         raise ValueError(f"unknown OT cost {cost!r}; valid: {', '.join(COSTS)}")
     if expert_feats.ndim == 2:
         expert_feats = expert_feats[None]
-    cost = _COST_FNS[cost](agent_feats, expert_feats)  # [N, T, T']
-    plans = jax.vmap(lambda c: sinkhorn_plan(c, epsilon=epsilon, n_iters=n_iters, solver=solver))(cost)
-    rewards = -jnp.sum(plans * cost, axis=-1)  # [N, T]
+    costs = _COST_FNS[cost](agent_feats, expert_feats)  # [N, T, T']
+    plans = jax.vmap(lambda c: sinkhorn_plan(c, epsilon=epsilon, n_iters=n_iters, solver=solver))(costs)
+    rewards = -jnp.sum(plans * costs, axis=-1)  # [N, T]
     best = jnp.argmax(rewards.sum(-1))
     return rewards[best], best
 

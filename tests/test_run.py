@@ -91,6 +91,8 @@ def test_bad_input(tmp_path, capsys, cache, full_run):
     _fails(["--bc-pad", "-1", "--out", out], capsys, "--bc-pad must be >= 0")
     _fails(["--bc-aux", "-1", "--out", out], capsys, "--bc-aux must be >= 0")
     _fails(["--encoder", "pooled", "--out", out], capsys, "invalid choice")
+    _fails(["--ot-dims", "2,x", "--out", out], capsys, "--ot-dims must be a comma list of integers")
+    _fails(["--ot-dims", "2,99", "--out", out], capsys, "ot_dims must be")
     assert not os.path.exists(out)
     existing = tmp_path / "existing"
     existing.mkdir()
