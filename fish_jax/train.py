@@ -352,7 +352,9 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                    "critic_loss": jnp.nanmean(losses),
                    "eval_success": jnp.mean(ev["success"]), "eval_success_per_placement": ev["success"],
                    "eval_offset": ev["mean_abs_offset"],
-                   "nonfinite": ~(jnp.isfinite(returns).all()
+                   # Features too: XLA:CPU's min/max can turn a NaN into a finite cost.
+                   "nonfinite": ~(jnp.isfinite(returns).all() & jnp.isfinite(ep["z"]).all()
+                                  & jnp.isfinite(ep["a_r"]).all()
                                   & jax.tree.reduce(lambda a, b: a & jnp.isfinite(b).all(),
                                                     agent.actor, jnp.asarray(True)))}
         return Carry(rng, agent, replay, scale, frames, c.updates + allowed, c.round + 1), metrics
