@@ -36,10 +36,13 @@ def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None) -> dict:
                 bc_aux_weight=float(BC_AUX.get(task, 0.0) if aux is None else aux))
 
 
-def ot_recipe(task: str, encoder: str, observation: str = "pixels", features=None, cost=None) -> dict:
-    """The OT-reward TrainConfig fields for `task` and encoder head; arguments given override."""
+def ot_recipe(task: str, encoder: str, observation: str = "pixels", features=None, cost=None,
+              dims=None) -> dict:
+    """The OT-reward TrainConfig fields for `task` and encoder head; arguments given override.
+    `dims` (indices of z) select from z, so they make z the default features."""
     recipe = OT_RECIPE.get((task, encoder), {}) if observation == "pixels" else {}
-    return dict(ot_features=features or recipe.get("ot_features", "z"),
+    default_features = "z" if dims is not None else recipe.get("ot_features", "z")
+    return dict(ot_features=features or default_features, ot_dims=dims,
                 ot_cost=cost or recipe.get("ot_cost", "cosine"))
 
 
@@ -93,9 +96,8 @@ def _progress(msg):
 def build_config(args, env) -> TrainConfig:
     method = "fish" if args.method == "reward-check" else args.method
     bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux)
-    features = args.ot_features or ("z" if args.ot_dims is not None else None)  # dims select from z
-    ot = ot_recipe(env.name, bc["encoder"], args.observation, features, args.ot_cost)
-    return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward, ot_dims=args.ot_dims,
+    ot = ot_recipe(env.name, bc["encoder"], args.observation, args.ot_features, args.ot_cost, args.ot_dims)
+    return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward,
                        frames=args.frames, **bc, **ot,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
                        seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,

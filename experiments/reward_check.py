@@ -36,6 +36,7 @@ def make_reward_check(env: Env, demo_pixels, demo_actions, *, n_placements: int 
         enc = lambda px: model.apply(bc_params, px, method=BCPolicy.encode)
         demo_feats = jax.vmap(enc)(demo_pixels)
         view = make_ot_view(demo_feats, ot_features)
+        demo_view = view(demo_feats)
         keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
         kp, ko = jax.random.split(rng)
         placements = env.sample_placements(kp, n_placements)
@@ -49,7 +50,7 @@ def make_reward_check(env: Env, demo_pixels, demo_actions, *, n_placements: int 
 
             states, _ = env.rollout(policy, placement)
             feats = enc(states.obs)
-            r, _ = ot_rewards(view(feats), view(demo_feats), cost=ot_cost)
+            r, _ = ot_rewards(view(feats), demo_view, cost=ot_cost)
             return r[1:].sum(), states.success[-1], -env.dense_reward(jax.tree.map(lambda x: x[-1], states)), states.obs
 
         kinds = jnp.concatenate([jnp.zeros(1), jnp.ones(1 + n_perturbed)]).astype(jnp.int32)

@@ -64,7 +64,7 @@ def main(argv=None):
     recipe = pipeline.bc_recipe(env.name, *(top_over.pop(k, None) for k in ("bc_steps", "bc_pad", "encoder",
                                                                              "bc_aux_weight")))
     recipe.update(pipeline.ot_recipe(env.name, recipe["encoder"], args.observation,
-                                     *(top_over.pop(k, None) for k in ("ot_features", "ot_cost"))))
+                                     *(top_over.pop(k, None) for k in ("ot_features", "ot_cost", "ot_dims"))))
     cfg = TrainConfig(method="fish", base=env.task.base_policy, reward=args.reward, frames=args.frames,
                       observation=args.observation, **recipe,
                       ddpg=pipeline.ddpg_defaults(env.name).replace(**ddpg_over)).replace(**top_over)

@@ -267,7 +267,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         if config.reward == "oracle":
             return ep["dense"]
         view = make_ot_view(ctx["demo_feats"], config.ot_features, config.ot_dims)
-        frame_rewards, _ = jax.vmap(lambda z: ot_rewards(view(z), view(ctx["demo_feats"]), cost=config.ot_cost))(ep["z"])
+        demo_view = view(ctx["demo_feats"])
+        frame_rewards, _ = jax.vmap(lambda z: ot_rewards(view(z), demo_view, cost=config.ot_cost))(ep["z"])
         return frame_rewards[:, 1:]  # the action at o_t is credited with o_{t+1}'s reward
 
     def evaluate(ctx, actor_params, placements, with_frames=False):
