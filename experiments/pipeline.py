@@ -26,6 +26,8 @@ BC_PAD = {("peg_in_cup", "dense"): 20}  # random-shift pad per (task, encoder he
 BC_AUX = {"peg_in_cup": 1.0}  # weight of the remaining-motion target per task
 # OT reward per (task, encoder head) with pixels (defaults: z and the cosine cost, the paper's).
 OT_RECIPE = {("peg_in_cup", "keypoints"): dict(ot_features="relational", ot_cost="euclidean")}
+# What the actor and critic see per (task, encoder head) with pixels (default: z, the paper's).
+AGENT_FEATURES = {("peg_in_cup", "keypoints"): "relational"}
 
 
 def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None) -> dict:
@@ -44,6 +46,12 @@ def ot_recipe(task: str, encoder: str, observation: str = "pixels", features=Non
     default_features = "z" if dims is not None else recipe.get("ot_features", "z")
     return dict(ot_features=features or default_features, ot_dims=dims,
                 ot_cost=cost or recipe.get("ot_cost", "cosine"))
+
+
+def agent_recipe(task: str, encoder: str, observation: str = "pixels", features=None) -> dict:
+    """The actor's and critic's input (TrainConfig.agent_features) for `task`; `features` overrides."""
+    default = AGENT_FEATURES.get((task, encoder), "z") if observation == "pixels" else "z"
+    return dict(agent_features=features or default)
 
 
 DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
@@ -97,8 +105,9 @@ def build_config(args, env) -> TrainConfig:
     method = "fish" if args.method == "reward-check" else args.method
     bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux)
     ot = ot_recipe(env.name, bc["encoder"], args.observation, args.ot_features, args.ot_cost, args.ot_dims)
+    agent = agent_recipe(env.name, bc["encoder"], args.observation, args.agent_features)
     return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward,
-                       frames=args.frames, **bc, **ot,
+                       frames=args.frames, **bc, **ot, **agent,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
                        seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,
                        ddpg=ddpg_defaults(env.name).replace(hidden=args.ddpg_hidden, batch_size=args.ddpg_batch))

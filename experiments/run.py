@@ -20,7 +20,7 @@ def parse_args(argv=None):
     import envs
     from fish_jax.encoder import HEADS
     from fish_jax.ot import COSTS
-    from fish_jax.train import OT_FEATURES
+    from fish_jax.train import AGENT_FEATURES, OT_FEATURES
     p = argparse.ArgumentParser(prog="python -m experiments.run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg_in_cup", help=f"one of: {', '.join(envs.TASKS)}")
@@ -41,6 +41,9 @@ def parse_args(argv=None):
     p.add_argument("--ot-dims", default=None,
                    help="comma list of z's indices the OT reward compares (e.g. peg-in-cup's relative "
                         "state features with --observation state: 2,5,6,7)")
+    p.add_argument("--agent-features", default=None, choices=AGENT_FEATURES,
+                   help="what the actor and critic see: z (the paper's), or (keypoint encoder) the robot "
+                        "keypoints' offsets from the placed object's (default: per task and encoder)")
     p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
                    help="state: the env's privileged state features in place of the BC encoder "
                         "(a perception-free diagnostic: no phase 1, no reward check, nothing rendered)")

@@ -65,6 +65,7 @@ def main(argv=None):
                                                                              "bc_aux_weight")))
     recipe.update(pipeline.ot_recipe(env.name, recipe["encoder"], args.observation,
                                      *(top_over.pop(k, None) for k in ("ot_features", "ot_cost", "ot_dims"))))
+    recipe.update(pipeline.agent_recipe(env.name, recipe["encoder"], args.observation, top_over.pop("agent_features", None)))
     cfg = TrainConfig(method="fish", base=env.task.base_policy, reward=args.reward, frames=args.frames,
                       observation=args.observation, **recipe,
                       ddpg=pipeline.ddpg_defaults(env.name).replace(**ddpg_over)).replace(**top_over)
@@ -103,6 +104,7 @@ def main(argv=None):
                                 "base_val_success": float(np.asarray(base["success"]).mean()),
                                 "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad, "encoder": cfg.encoder, "aux": cfg.bc_aux_weight},
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
+                                "agent": cfg.agent_features,
                                 "final": final.tolist(), "last3": float(last3),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")
 

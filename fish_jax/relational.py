@@ -9,11 +9,17 @@ With the keypoint encoder (z = K keypoints' x then y, fish_jax.encoder), the dem
 which keypoint is which, without labels:
 - a keypoint that moves along a demo tracks the robot: its motion score is its
   temporal spread within a demo, averaged over demos;
-- a keypoint that differs between demos at their first frame, when the robot stands at
-  the same home pose in all of them, tracks the placed object: its placement score is
-  its spread across the demos' first frames.
-Robot weight = max(motion - placement, 0), object weight = max(placement - motion, 0),
-each normalised to sum to 1.  The features are the robot keypoints' offsets from the
+- the placed object is where the demos end (the robot acts on it), so a keypoint that
+  tracks it is displaced across demos as the robot's final position is, at every frame
+  (the object stands still): its mismatch is the mean squared difference between its
+  across-demo displacements and those of the robot keypoints' final centroid, relative
+  to the latter's variance.  (A keypoint that merely differs between the demos' first
+  frames is not enough: on peg-in-cup several channels jump between demos without
+  tracking the cup; session 7.)
+Robot weight = max(motion - placement, 0), with placement the keypoint's spread across
+the demos' first frames, where the robot stands at the same home pose; object weight =
+max(1 - mismatch / object_tolerance, 0) (the best-matching keypoint alone if none is
+within the tolerance); each normalised to sum to 1.  The features are the robot keypoints' offsets from the
 object keypoints' weighted centroid, each scaled by the square root of its robot weight,
 so the squared Euclidean distance between two frames' features is the robot-weighted
 mean squared difference of those offsets.  They do not change when the whole scene
@@ -26,7 +32,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["KeypointRoles", "keypoint_roles", "relational_features"]
+__all__ = ["KeypointRoles", "keypoint_roles", "relational_features", "robot_offsets"]
 
 
 class KeypointRoles(NamedTuple):
@@ -40,15 +46,28 @@ def _keypoints(z):
     return jnp.stack([z[..., :k], z[..., k:]], -1)
 
 
-def keypoint_roles(demo_feats: jax.Array) -> KeypointRoles:
+def _flat(kp):
+    """[..., K, 2] -> [..., 2K] in the encoder's layout (all x, then all y)."""
+    return jnp.concatenate([kp[..., 0], kp[..., 1]], -1)
+
+
+def keypoint_roles(demo_feats: jax.Array, object_tolerance: float = 0.1) -> KeypointRoles:
     """Robot and object weights per keypoint from demo features [N >= 2, T, 2K] (module doc)."""
     if demo_feats.ndim != 3 or demo_feats.shape[0] < 2 or demo_feats.shape[-1] % 2:
         raise ValueError(f"keypoint_roles needs [N >= 2 demos, T, 2K] features, got {demo_feats.shape}")
     kp = _keypoints(demo_feats)  # [N, T, K, 2]
     motion = jnp.linalg.norm(kp.std(1), axis=-1).mean(0)
     placement = jnp.linalg.norm(kp[:, 0].std(0), axis=-1)
-    robot, obj = jnp.maximum(motion - placement, 0.0), jnp.maximum(placement - motion, 0.0)
-    return KeypointRoles(robot / jnp.maximum(robot.sum(), 1e-8), obj / jnp.maximum(obj.sum(), 1e-8))
+    robot = jnp.maximum(motion - placement, 0.0)
+    robot = robot / jnp.maximum(robot.sum(), 1e-8)
+    goal = jnp.einsum("nkd,k->nd", kp[:, -1], robot)
+    goal = goal - goal.mean(0)
+    displaced = kp - kp.mean(0)
+    mismatch = ((displaced - goal[:, None, None]) ** 2).sum(-1).mean((0, 1)) / jnp.maximum(
+        (goal ** 2).sum(-1).mean(), 1e-8)
+    obj = jnp.maximum(1.0 - mismatch / object_tolerance, 0.0)
+    obj = jnp.where(obj.sum() > 0, obj, jax.nn.one_hot(jnp.argmin(mismatch), obj.shape[0]))
+    return KeypointRoles(robot, obj / obj.sum())
 
 
 def relational_features(z: jax.Array, roles: KeypointRoles) -> jax.Array:
@@ -56,4 +75,14 @@ def relational_features(z: jax.Array, roles: KeypointRoles) -> jax.Array:
     kp = _keypoints(z)
     centroid = jnp.einsum("...kd,k->...d", kp, roles.object)
     rel = (kp - centroid[..., None, :]) * jnp.sqrt(roles.robot)[:, None]
-    return rel.reshape(z.shape)
+    return _flat(rel)
+
+
+def robot_offsets(z: jax.Array, roles: KeypointRoles) -> jax.Array:
+    """z [..., 2K] -> [..., 2K]: each robot keypoint's offset from the object centroid,
+    unweighted (an input for the actor and critic); zero for keypoints whose robot weight
+    is under a tenth of the uniform 1/K."""
+    kp = _keypoints(z)
+    centroid = jnp.einsum("...kd,k->...d", kp, roles.object)
+    robot = roles.robot > 0.1 / roles.robot.shape[0]
+    return _flat((kp - centroid[..., None, :]) * robot[:, None])

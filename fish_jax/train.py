@@ -27,12 +27,13 @@ from fish_jax import ddpg
 from fish_jax.bc import BCPolicy, pretrain_bc
 from fish_jax.encoder import HEADS, encoder_feature_dim
 from fish_jax.ot import COSTS, auto_reward_scale, ot_rewards
-from fish_jax.relational import keypoint_roles, relational_features
+from fish_jax.relational import keypoint_roles, relational_features, robot_offsets
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
 METHODS = ("fish", "openloop", "vinn", "bc")
 SCHEDULES = ("rounds", "interleaved")
 OT_FEATURES = ("z", "relational")
+AGENT_FEATURES = ("z", "relational")
 PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
 
 
@@ -83,6 +84,10 @@ class TrainConfig:
     # "z", or "relational": the keypoint encoder's robot keypoints relative to the placed
     # object, roles read off the demos (fish_jax.relational).
     ot_features: str = struct.field(pytree_node=False, default="z")
+    # What the actor and critic see: z (the paper's), or "relational" (keypoint encoder):
+    # the robot keypoints' offsets from the placed object's, at unit RMS over the demo
+    # frames (fish_jax.relational.robot_offsets; roles read off the demos).
+    agent_features: str = struct.field(pytree_node=False, default="z")
     # "pixels": features from the BC encoder; "state": the env's `obs` already returns
     # privileged features, used as z as they are (a perception-free diagnostic; no phase 1).
     observation: str = struct.field(pytree_node=False, default="pixels")
@@ -173,6 +178,10 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                                                or config.ot_dims is not None):
         raise ConfigError("ot_features='relational' needs the keypoint encoder (pixels, encoder='keypoints') "
                           "and no ot_dims")
+    if config.agent_features not in AGENT_FEATURES:
+        raise ConfigError(f"unknown agent features {config.agent_features!r}; valid: {', '.join(AGENT_FEATURES)}")
+    if config.agent_features != "z" and (config.observation != "pixels" or config.encoder != "keypoints"):
+        raise ConfigError(f"agent_features={config.agent_features!r} needs the keypoint encoder")
     # The paper tiles a_b (and a_r) so the actions are not drowned by 512-d features; keep
     # that ratio for other widths (8-d state features under tile 100 drown the features).
     width = config.feature_dim / PAPER_FEATURE_DIM
@@ -209,6 +218,17 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
         return {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
 
+    def agent_view(ctx, z):
+        if config.agent_features == "z":
+            return z
+        # At unit RMS per robot coordinate over the demo frames: raw, a centimetre is ~0.03
+        # beside the tiled a_b's ~1.
+        roles = keypoint_roles(ctx["demo_feats"])
+        demo = robot_offsets(ctx["demo_feats"], roles)
+        n_robot = jnp.maximum(jnp.sum(jnp.any(demo != 0, axis=(0, 1))), 1)
+        rms = jnp.sqrt(jnp.sum(demo ** 2) / (demo[..., 0].size * n_robot))
+        return robot_offsets(z, roles) / jnp.maximum(rms, 1e-8)
+
     def base_action(ctx, z, t, demo_idx):
         if base_kind == "vinn":
             return base_lib.knn_lwr(z, ctx["keys"], ctx["values"], config.knn_k)
@@ -239,7 +259,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
             if actor is None:
                 a_r, a = jnp.zeros_like(a_b), a_b
             else:
-                a_r, a = ddpg.act(dcfg, actor, z, a_b, mask, eps=None if rng is None else eps)
+                a_r, a = ddpg.act(dcfg, actor, agent_view(ctx, z), a_b, mask, eps=None if rng is None else eps)
             states = jax.vmap(env_fns.step)(states, a)
             z_next = encode(ctx["bc"], jax.vmap(env_fns.obs)(states))
             dense = jax.vmap(env_fns.dense_reward)(states)
@@ -337,7 +357,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         rewards = episode_rewards(ctx, ep)
         returns = rewards.sum(-1)
         scale = jnp.where(c.round == 0, auto_reward_scale(returns, config.reward_scale_target), c.reward_scale)
-        replay = replay_add(c.replay, ep["z"], ep["a_b"], ep["a_r"], rewards)
+        replay = replay_add(c.replay, agent_view(ctx, ep["z"]), ep["a_b"], ep["a_r"], rewards)
         frames = c.frames + P * T
         if config.schedule == "rounds":
             agent, losses = jax.lax.scan(lambda a, slot: gated_update(a, slot, replay, scale), c.agent,

@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fish_jax.relational import keypoint_roles, relational_features
+from fish_jax.relational import keypoint_roles, relational_features, robot_offsets
 
 
 def _z(kp):
@@ -12,9 +12,10 @@ def _z(kp):
     return jnp.concatenate([kp[..., 0], kp[..., 1]], -1)
 
 
-def _demos(n=3, t=21):
+def _demos(n=3, t=21, distractor=False):
     """Keypoints 0-1 on the robot (same home pose, moving to the object), 2-3 on the object
-    (placed per demo, still), 4-5 on the background (never move)."""
+    (placed per demo, still), 4-5 on the background (never move); with `distractor`, a 7th
+    that stands still at a different place in each demo, unrelated to the object's."""
     rng = np.random.default_rng(0)
     obj = rng.uniform(-0.5, 0.5, (n, 2))
     home = np.array([[0.0, -0.8], [0.1, -0.8]])
@@ -23,7 +24,10 @@ def _demos(n=3, t=21):
     objk = obj[:, None, None] + np.array([[0.0, 0.0], [0.05, 0.0]])[None, None]
     objk = np.broadcast_to(objk, (n, t, 2, 2))
     bg = np.broadcast_to(np.array([[0.9, 0.9], [-0.9, 0.9]]), (n, t, 2, 2))
-    return jnp.asarray(np.concatenate([robot, objk, bg], 2), jnp.float32)  # [n, t, 6, 2]
+    parts = [robot, objk, bg]
+    if distractor:
+        parts.append(np.broadcast_to(rng.uniform(-0.5, 0.5, (n, 1, 1, 2)), (n, t, 1, 2)))
+    return jnp.asarray(np.concatenate(parts, 2), jnp.float32)  # [n, t, 6 or 7, 2]
 
 
 def test_roles_from_demos():
@@ -33,6 +37,11 @@ def test_roles_from_demos():
     np.testing.assert_allclose(obj.sum(), 1.0, atol=1e-6)
     assert robot[:2].min() > 0.3 and robot[2:].max() < 1e-5
     assert obj[2:4].min() > 0.3 and obj[[0, 1, 4, 5]].max() < 1e-5
+    # A keypoint that differs between the demos' first frames but not as the robot's end
+    # point does (spread across first frames was session 6's object score) is no object.
+    roles = keypoint_roles(_z(_demos(distractor=True)))
+    obj = np.asarray(roles.object)
+    assert obj[6] < 1e-5 and obj[2:4].min() > 0.3
     with pytest.raises(ValueError, match="N >= 2"):
         keypoint_roles(_z(_demos())[:1])
 
@@ -51,3 +60,16 @@ def test_features_see_the_relation_not_the_place():
     assert batched.shape == (kp.shape[0] * kp.shape[1], 12)
     g = jax.grad(lambda z: relational_features(z, roles).sum())(_z(frame))
     assert bool(jnp.isfinite(g).all())
+
+
+def test_robot_offsets_are_the_robot_keypoints_relative_to_the_object():
+    kp = _demos()
+    roles = keypoint_roles(_z(kp))
+    frame = kp[1, 7]
+    off = np.asarray(jax.jit(robot_offsets)(_z(frame), roles))
+    expected = np.asarray(frame[:2] - frame[2:4].mean(0))  # robot keypoints 0-1, object 2-3 weighted equally
+    np.testing.assert_allclose(off[[0, 1]], expected[:, 0], atol=1e-5)
+    np.testing.assert_allclose(off[[6, 7]], expected[:, 1], atol=1e-5)
+    np.testing.assert_allclose(off[[2, 3, 4, 5, 8, 9, 10, 11]], 0.0, atol=1e-7)  # not robot keypoints
+    moved = np.asarray(robot_offsets(_z(frame + jnp.array([0.3, 0.2])), roles))
+    np.testing.assert_allclose(moved, off, atol=1e-6)

@@ -34,7 +34,10 @@ def test_config_errors(peg_env):
         make_train(fns, demos, TrainConfig(observation="state", ot_features="edges"))
     with pytest.raises(ConfigError, match="needs the keypoint encoder"):
         make_train(fns, demos, TrainConfig(observation="state", ot_features="relational"))
-
+    with pytest.raises(ConfigError, match="valid: z, relational"):
+        make_train(fns, demos, TrainConfig(observation="state", agent_features="pixels"))
+    with pytest.raises(ConfigError, match="needs the keypoint encoder"):
+        make_train(fns, demos, TrainConfig(observation="state", agent_features="relational"))
 
 
 def test_action_tiles_keep_the_papers_ratio_to_the_feature_width(peg_env):
