@@ -60,9 +60,15 @@ DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
 DDPG_EXPLORATION = {"peg_in_cup": dict(noise_corr=0.9, std=0.3, std_clip=0.6)}
 
 
+# Actor and critic hidden width per task (the authors' 1024 learns slower from ~100
+# episodes; ARCHITECTURE.md, "Agent input and width").
+DDPG_HIDDEN = {"peg_in_cup": 256}
+
+
 def ddpg_defaults(task: str) -> DDPGConfig:
-    """The CLI's DDPG recipe for `task`: the stabilisers plus the task's exploration noise."""
-    return DDPG_DEFAULTS.replace(**DDPG_EXPLORATION.get(task, {}))
+    """The CLI's DDPG recipe for `task`: the stabilisers, the task's width and exploration noise."""
+    return DDPG_DEFAULTS.replace(hidden=DDPG_HIDDEN.get(task, DDPG_DEFAULTS.hidden),
+                                 **DDPG_EXPLORATION.get(task, {}))
 
 
 # Compiled programs kept for the life of the process, keyed by everything that shapes
@@ -110,7 +116,8 @@ def build_config(args, env) -> TrainConfig:
                        frames=args.frames, **bc, **ot, **agent,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
                        seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,
-                       ddpg=ddpg_defaults(env.name).replace(hidden=args.ddpg_hidden, batch_size=args.ddpg_batch))
+                       ddpg=ddpg_defaults(env.name).replace(batch_size=args.ddpg_batch,
+                                                            **({"hidden": args.ddpg_hidden} if args.ddpg_hidden else {})))
 
 
 def config_record(args, cfg: TrainConfig, demos) -> dict:

@@ -58,7 +58,8 @@ def parse_args(argv=None):
     p.add_argument("--schedule", default="rounds", choices=("rounds", "interleaved"),
                    help="updates after each round of P episodes, or during them (with --parallel-envs 1: "
                         "an update every 2 steps inside the episode, the authors' schedule)")
-    p.add_argument("--ddpg-hidden", type=int, default=1024, help="actor/critic hidden width")
+    p.add_argument("--ddpg-hidden", type=int, default=None,
+                   help="actor/critic hidden width (default: per task; the authors' is 1024)")
     p.add_argument("--ddpg-batch", type=int, default=256, help="DDPG batch size")
     p.add_argument("--chunk", type=int, default=2, help="rounds per compiled chunk (progress + checkpoint)")
     p.add_argument("--out", default=None, help="output directory (default runs/<task>-<method>)")
@@ -96,7 +97,7 @@ def parse_args(argv=None):
     if args.bc_aux is not None and args.bc_aux < 0:
         p.error("--bc-aux must be >= 0")
     for name in ("frames", "parallel_envs", "eval_every", "chunk", "bc_batch", "ddpg_hidden", "ddpg_batch"):
-        if getattr(args, name) < 1:
+        if getattr(args, name) is not None and getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     args.out = args.out or os.path.join("runs", f"{args.task}-{args.method}")
     return args

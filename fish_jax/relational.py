@@ -27,12 +27,12 @@ moves in the image.  Needs at least two demos with different placements.
 """
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-__all__ = ["KeypointRoles", "keypoint_roles", "relational_features", "robot_offsets"]
+__all__ = ["KeypointRoles", "keypoint_roles", "relational_features", "robot_offsets", "robot_offsets_view"]
 
 
 class KeypointRoles(NamedTuple):
@@ -86,3 +86,13 @@ def robot_offsets(z: jax.Array, roles: KeypointRoles) -> jax.Array:
     centroid = jnp.einsum("...kd,k->...d", kp, roles.object)
     robot = roles.robot > 0.1 / roles.robot.shape[0]
     return _flat((kp - centroid[..., None, :]) * robot[:, None])
+
+
+def robot_offsets_view(demo_feats: jax.Array) -> Callable:
+    """z -> robot_offsets(z) at unit RMS per robot coordinate over the demo frames, roles
+    read off `demo_feats` [N, T, 2K] (raw offsets are small: ~0.03 per cm on peg-in-cup)."""
+    roles = keypoint_roles(demo_feats)
+    demo = robot_offsets(demo_feats, roles)
+    n_robot = jnp.maximum(jnp.sum(jnp.any(demo != 0, axis=(0, 1))), 1)
+    rms = jnp.maximum(jnp.sqrt(jnp.sum(demo ** 2) / (demo[..., 0].size * n_robot)), 1e-8)
+    return lambda z: robot_offsets(z, roles) / rms

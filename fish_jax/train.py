@@ -27,7 +27,7 @@ from fish_jax import ddpg
 from fish_jax.bc import BCPolicy, pretrain_bc
 from fish_jax.encoder import HEADS, encoder_feature_dim
 from fish_jax.ot import COSTS, auto_reward_scale, ot_rewards
-from fish_jax.relational import keypoint_roles, relational_features, robot_offsets
+from fish_jax.relational import keypoint_roles, relational_features, robot_offsets_view
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
 METHODS = ("fish", "openloop", "vinn", "bc")
@@ -86,7 +86,7 @@ class TrainConfig:
     ot_features: str = struct.field(pytree_node=False, default="z")
     # What the actor and critic see: z (the paper's), or "relational" (keypoint encoder):
     # the robot keypoints' offsets from the placed object's, at unit RMS over the demo
-    # frames (fish_jax.relational.robot_offsets; roles read off the demos).
+    # frames (fish_jax.relational.robot_offsets_view; roles read off the demos).
     agent_features: str = struct.field(pytree_node=False, default="z")
     # "pixels": features from the BC encoder; "state": the env's `obs` already returns
     # privileged features, used as z as they are (a perception-free diagnostic; no phase 1).
@@ -219,15 +219,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         return {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
 
     def agent_view(ctx, z):
-        if config.agent_features == "z":
-            return z
-        # At unit RMS per robot coordinate over the demo frames: raw, a centimetre is ~0.03
-        # beside the tiled a_b's ~1.
-        roles = keypoint_roles(ctx["demo_feats"])
-        demo = robot_offsets(ctx["demo_feats"], roles)
-        n_robot = jnp.maximum(jnp.sum(jnp.any(demo != 0, axis=(0, 1))), 1)
-        rms = jnp.sqrt(jnp.sum(demo ** 2) / (demo[..., 0].size * n_robot))
-        return robot_offsets(z, roles) / jnp.maximum(rms, 1e-8)
+        return z if config.agent_features == "z" else robot_offsets_view(ctx["demo_feats"])(z)
 
     def base_action(ctx, z, t, demo_idx):
         if base_kind == "vinn":
