@@ -1,4 +1,4 @@
-"""Relational keypoint features for the OT reward, with keypoint roles read off the demos.
+"""Relational keypoint features for the OT reward and the actor; keypoint roles from the demos.
 
 The OT reward compares a rollout's frames with a demo's.  Features that locate things
 in the image make a rollout whose cup stands elsewhere than the demo's look unlike the
@@ -19,11 +19,15 @@ which keypoint is which, without labels:
 Robot weight = max(motion - placement, 0), with placement the keypoint's spread across
 the demos' first frames, where the robot stands at the same home pose; object weight =
 max(1 - mismatch / object_tolerance, 0) (the best-matching keypoint alone if none is
-within the tolerance); each normalised to sum to 1.  The features are the robot keypoints' offsets from the
+within the tolerance); each normalised to sum to 1.
+
+`relational_features` (for the OT reward) are the robot keypoints' offsets from the
 object keypoints' weighted centroid, each scaled by the square root of its robot weight,
 so the squared Euclidean distance between two frames' features is the robot-weighted
-mean squared difference of those offsets.  They do not change when the whole scene
-moves in the image.  Needs at least two demos with different placements.
+mean squared difference of those offsets.  `robot_offsets` are the same offsets
+unweighted (for the actor and critic; `robot_offsets_view` scales them to unit RMS over
+the demo frames).  Neither changes when the whole scene moves in the image.  Needs at
+least two demos with different placements.
 """
 from __future__ import annotations
 
@@ -52,7 +56,8 @@ def _flat(kp):
 
 
 def keypoint_roles(demo_feats: jax.Array, object_tolerance: float = 0.1) -> KeypointRoles:
-    """Robot and object weights per keypoint from demo features [N >= 2, T, 2K] (module doc)."""
+    """Robot and object weights per keypoint from demo features [N >= 2, T, 2K] (module doc);
+    `object_tolerance` is the largest mismatch (relative) that still counts as the object."""
     if demo_feats.ndim != 3 or demo_feats.shape[0] < 2 or demo_feats.shape[-1] % 2:
         raise ValueError(f"keypoint_roles needs [N >= 2 demos, T, 2K] features, got {demo_feats.shape}")
     kp = _keypoints(demo_feats)  # [N, T, K, 2]

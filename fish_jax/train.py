@@ -4,7 +4,8 @@ Phase 1 pretrains encoder + BC head on the demos and encodes the demo frames onc
 Phase 2 runs rounds: P placements rolled out in parallel for one episode (base action
 + residual offset + exploration noise), each frame encoded once by the frozen encoder,
 OT rewards per episode against the demo features (or the privileged dense reward),
-whole episodes into the replay, then the updates that keep one update per
+whole episodes into the replay (the actor and critic see z or, with `agent_features`,
+a view of it read off the demos), then the updates that keep one update per
 `frames_per_update` frames after the seed frames.  Deterministic evaluation on the
 fixed placements, all in parallel, every `eval_every` rounds.
 
