@@ -188,19 +188,20 @@ def bench_seeds(quick: bool) -> dict:
     from concurrent.futures import ThreadPoolExecutor
 
     import envs
-    from experiments import common
-    from fish_jax.ddpg import DDPGConfig
+    from experiments import common, pipeline
     from fish_jax.train import TrainConfig, make_train
     env = envs.make("peg_in_cup", image_size=84)
     demos = common.get_demos(env)
     p_envs = 4
-    # Two rounds: the seed frames, then one round of updates at the default DDPG width;
-    # evaluation once, at the end.  Small enough that the 26 seed-runs at S = 1, 4, 8 and
-    # their compiles keep `make bench` near its 15-minute budget.
+    # Two rounds: the seed frames, then one round of updates with the CLI's encoder head,
+    # agent input and DDPG width; evaluation once, at the end.  Small enough that the 26
+    # seed-runs at S = 1, 4, 8 and their compiles keep `make bench` near its 15-minute budget.
     frames = env.episode_length * p_envs * 2
+    encoder = pipeline.bc_recipe(env.name)["encoder"]
+    dcfg = pipeline.ddpg_defaults(env.name)
     cfg = TrainConfig(frames=frames, parallel_envs=p_envs, seed_frames=env.episode_length * p_envs, bc_steps=1,
-                      bc_batch=8, eval_every=2,
-                      ddpg=DDPGConfig(hidden=256 if quick else 1024, batch_size=64 if quick else 256))
+                      bc_batch=8, eval_every=2, encoder=encoder, **pipeline.agent_recipe(env.name, encoder),
+                      ddpg=dcfg.replace(hidden=64 if quick else dcfg.hidden, batch_size=64 if quick else 256))
     program = make_train(common.env_fns(env), common.as_train_demos(demos), cfg)
     n_rounds = cfg.for_env(common.env_fns(env)).rounds
     bc1 = jax.jit(program.pretrain)(jax.random.PRNGKey(0))[0]
