@@ -25,18 +25,18 @@ within the tolerance); each normalised to sum to 1.
 object keypoints' weighted centroid, each scaled by the square root of its robot weight,
 so the squared Euclidean distance between two frames' features is the robot-weighted
 mean squared difference of those offsets.  `robot_offsets` are the same offsets
-unweighted (for the actor and critic; `robot_offsets_view` scales them to unit RMS over
+unweighted (for the actor and critic, divided by `robot_offsets_scale`: unit RMS over
 the demo frames).  Neither changes when the whole scene moves in the image.  Needs at
 least two demos with different placements.
 """
 from __future__ import annotations
 
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
 
-__all__ = ["KeypointRoles", "keypoint_roles", "relational_features", "robot_offsets", "robot_offsets_view"]
+__all__ = ["KeypointRoles", "keypoint_roles", "relational_features", "robot_offsets", "robot_offsets_scale"]
 
 
 class KeypointRoles(NamedTuple):
@@ -75,29 +75,29 @@ def keypoint_roles(demo_feats: jax.Array, object_tolerance: float = 0.1) -> Keyp
     return KeypointRoles(robot, obj / obj.sum())
 
 
+def _object_offsets(z, roles):
+    """z [..., 2K] -> [..., K, 2]: each keypoint's offset from the object keypoints' weighted centroid."""
+    kp = _keypoints(z)
+    return kp - jnp.einsum("...kd,k->...d", kp, roles.object)[..., None, :]
+
+
 def relational_features(z: jax.Array, roles: KeypointRoles) -> jax.Array:
     """z [..., 2K] -> [..., 2K]: sqrt(robot weight) x (keypoint - object centroid), flattened."""
-    kp = _keypoints(z)
-    centroid = jnp.einsum("...kd,k->...d", kp, roles.object)
-    rel = (kp - centroid[..., None, :]) * jnp.sqrt(roles.robot)[:, None]
-    return _flat(rel)
+    return _flat(_object_offsets(z, roles) * jnp.sqrt(roles.robot)[:, None])
 
 
 def robot_offsets(z: jax.Array, roles: KeypointRoles) -> jax.Array:
     """z [..., 2K] -> [..., 2K]: each robot keypoint's offset from the object centroid,
     unweighted (an input for the actor and critic); zero for keypoints whose robot weight
     is under a tenth of the uniform 1/K."""
-    kp = _keypoints(z)
-    centroid = jnp.einsum("...kd,k->...d", kp, roles.object)
     robot = roles.robot > 0.1 / roles.robot.shape[0]
-    return _flat((kp - centroid[..., None, :]) * robot[:, None])
+    return _flat(_object_offsets(z, roles) * robot[:, None])
 
 
-def robot_offsets_view(demo_feats: jax.Array) -> Callable:
-    """z -> robot_offsets(z) at unit RMS per robot coordinate over the demo frames, roles
-    read off `demo_feats` [N, T, 2K] (raw offsets are small: ~0.03 per cm on peg-in-cup)."""
-    roles = keypoint_roles(demo_feats)
+def robot_offsets_scale(demo_feats: jax.Array, roles: KeypointRoles) -> jax.Array:
+    """The RMS per robot coordinate of `robot_offsets` over the demo frames [N, T, 2K]:
+    dividing by it gives the actor unit-scale inputs (raw offsets are ~0.03 per cm on
+    peg-in-cup)."""
     demo = robot_offsets(demo_feats, roles)
     n_robot = jnp.maximum(jnp.sum(jnp.any(demo != 0, axis=(0, 1))), 1)
-    rms = jnp.maximum(jnp.sqrt(jnp.sum(demo ** 2) / (demo[..., 0].size * n_robot)), 1e-8)
-    return lambda z: robot_offsets(z, roles) / rms
+    return jnp.maximum(jnp.sqrt(jnp.sum(demo ** 2) / (demo[..., 0].size * n_robot)), 1e-8)

@@ -28,7 +28,7 @@ from fish_jax import ddpg
 from fish_jax.bc import BCPolicy, pretrain_bc
 from fish_jax.encoder import HEADS, encoder_feature_dim
 from fish_jax.ot import COSTS, auto_reward_scale, ot_rewards
-from fish_jax.relational import keypoint_roles, relational_features, robot_offsets_view
+from fish_jax.relational import keypoint_roles, relational_features, robot_offsets, robot_offsets_scale
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
 METHODS = ("fish", "openloop", "vinn", "bc")
@@ -87,7 +87,7 @@ class TrainConfig:
     ot_features: str = struct.field(pytree_node=False, default="z")
     # What the actor and critic see: z (the paper's), or "relational" (keypoint encoder):
     # the robot keypoints' offsets from the placed object's, at unit RMS over the demo
-    # frames (fish_jax.relational.robot_offsets_view; roles read off the demos).
+    # frames (fish_jax.relational.robot_offsets / robot_offsets_scale; roles read off the demos).
     agent_features: str = struct.field(pytree_node=False, default="z")
     # "pixels": features from the BC encoder; "state": the env's `obs` already returns
     # privileged features, used as z as they are (a perception-free diagnostic; no phase 1).
@@ -217,10 +217,17 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     def make_context(bc_params):
         demo_feats = encode(bc_params, demo_pixels)  # [N, T+1, D]
         keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
-        return {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
+        ctx = {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
+        if config.agent_features == "relational":  # read off the demos once, not per step
+            roles = keypoint_roles(demo_feats)
+            ctx["agent_view"] = (roles, robot_offsets_scale(demo_feats, roles))
+        return ctx
 
     def agent_view(ctx, z):
-        return z if config.agent_features == "z" else robot_offsets_view(ctx["demo_feats"])(z)
+        if config.agent_features == "z":
+            return z
+        roles, scale = ctx["agent_view"]
+        return robot_offsets(z, roles) / scale
 
     def base_action(ctx, z, t, demo_idx):
         if base_kind == "vinn":

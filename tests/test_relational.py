@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fish_jax.relational import keypoint_roles, relational_features, robot_offsets, robot_offsets_view
+from fish_jax.relational import keypoint_roles, relational_features, robot_offsets, robot_offsets_scale
 
 
 def _z(kp):
@@ -75,10 +75,10 @@ def test_robot_offsets_are_the_robot_keypoints_relative_to_the_object():
     np.testing.assert_allclose(moved, off, atol=1e-6)
 
 
-def test_robot_offsets_view_has_unit_rms_on_the_demo_frames():
+def test_robot_offsets_scale_gives_unit_rms_on_the_demo_frames():
     z = _z(_demos())
-    view = robot_offsets_view(z)
-    demo = np.asarray(jax.jit(view)(z))  # [N, T, 12]; robot coordinates 0, 1, 6, 7
-    np.testing.assert_allclose(np.sqrt(np.mean(demo[..., [0, 1, 6, 7]] ** 2)), 1.0, rtol=1e-5)
-    raw = np.asarray(robot_offsets(z, keypoint_roles(z)))
+    roles = keypoint_roles(z)
+    demo = np.asarray(robot_offsets(z, roles) / jax.jit(robot_offsets_scale)(z, roles))  # [N, T, 12]
+    np.testing.assert_allclose(np.sqrt(np.mean(demo[..., [0, 1, 6, 7]] ** 2)), 1.0, rtol=1e-5)  # robot coords
+    raw = np.asarray(robot_offsets(z, roles))
     np.testing.assert_allclose(demo * np.sqrt(np.mean(raw[..., [0, 1, 6, 7]] ** 2)), raw, atol=1e-5)
