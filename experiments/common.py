@@ -21,7 +21,19 @@ def env_fns(env: Env) -> EnvFns:
     return EnvFns(reset=env.reset, step=env.step, obs=lambda s: s.obs, success=lambda s: s.success,
                   dense_reward=env.dense_reward, sample_placements=env.sample_placements,
                   eval_placements=env.eval_placements, episode_length=env.episode_length,
-                  action_size=env.action_size, guide_mask=env.guide_mask)
+                  action_size=env.action_size, guide_mask=env.guide_mask, state_features=env.state_features)
+
+
+def train_inputs(env: Env, demos, cfg) -> tuple[EnvFns, Demos]:
+    """The EnvFns and Demos `make_train` needs for `cfg`: pixels, the state diagnostic's
+    privileged twin, or pixels plus the demos' state features for a privileged base."""
+    if cfg.observation == "state":
+        return state_observation(env, demos)
+    train_demos = as_train_demos(demos)
+    if "base" in cfg.privileged:
+        from envs.demos import demo_state_features
+        train_demos = train_demos._replace(state=jnp.asarray(demo_state_features(env, demos)))
+    return env_fns(env), train_demos
 
 
 def state_observation(env: Env, demos) -> tuple[EnvFns, Demos]:

@@ -116,6 +116,7 @@ def build_config(args, env) -> TrainConfig:
                        frames=args.frames, **bc, **ot, **agent,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
                        seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,
+                       privileged=args.privileged,
                        ddpg=ddpg_defaults(env.name).replace(batch_size=args.ddpg_batch,
                                                             **({"hidden": args.ddpg_hidden} if args.ddpg_hidden else {})))
 
@@ -178,8 +179,7 @@ def run_experiment(args, env, demos, eval_placements):
     timing = {}
     cfg = build_config(args, env)
     state_obs = cfg.observation == "state"  # the perception-free diagnostic: no BC, no encoder
-    fns, train_demos = common.state_observation(env, demos) if state_obs else (common.env_fns(env),
-                                                                                common.as_train_demos(demos))
+    fns, train_demos = common.train_inputs(env, demos, cfg)
     program = make_train(fns, train_demos, cfg)
     cfg = cfg.for_env(fns)
     seeds = args.seed_list

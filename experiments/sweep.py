@@ -53,6 +53,7 @@ def main(argv=None):
     p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
                    help="state: privileged features in place of the encoder (no phase 1), to tell "
                         "an RL-loop limit from a perception limit")
+    p.add_argument("--privileged", default="", help="comma list: agent, base (see experiments.run --help)")
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
     p.add_argument("overrides", nargs="*", help="field=value or ddpg.field=value")
     args = p.parse_args(argv)
@@ -67,11 +68,10 @@ def main(argv=None):
                                      *(top_over.pop(k, None) for k in ("ot_features", "ot_cost", "ot_dims"))))
     recipe.update(pipeline.agent_recipe(env.name, recipe["encoder"], args.observation, top_over.pop("agent_features", None)))
     cfg = TrainConfig(method="fish", base=env.task.base_policy, reward=args.reward, frames=args.frames,
-                      observation=args.observation, **recipe,
+                      observation=args.observation, privileged=tuple(x for x in args.privileged.split(",") if x),
+                      **recipe,
                       ddpg=pipeline.ddpg_defaults(env.name).replace(**ddpg_over)).replace(**top_over)
-    fns, train_demos = common.env_fns(env), common.as_train_demos(demos)
-    if args.observation == "state":
-        fns, train_demos = common.state_observation(env, demos)
+    fns, train_demos = common.train_inputs(env, demos, cfg)
     fns = fns._replace(eval_placements=validation_placements(env))
     program = make_train(fns, train_demos, cfg)
     cfg = cfg.for_env(fns)
@@ -104,7 +104,7 @@ def main(argv=None):
                                 "base_val_success": float(np.asarray(base["success"]).mean()),
                                 "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad, "encoder": cfg.encoder, "aux": cfg.bc_aux_weight},
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
-                                "agent": cfg.agent_features,
+                                "agent": cfg.agent_features, "privileged": list(cfg.privileged),
                                 "final": final.tolist(), "last3": float(last3),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")
 

@@ -5,7 +5,8 @@ Phase 2 runs rounds: P placements rolled out in parallel for one episode (base a
 + residual offset + exploration noise), each frame encoded once by the frozen encoder,
 OT rewards per episode against the demo features (or the privileged dense reward),
 whole episodes into the replay (the actor and critic see z or, with `agent_features`,
-a view of it read off the demos), then the updates that keep one update per
+a view of it read off the demos; with `privileged`, a diagnostic, the env's privileged
+state features), then the updates that keep one update per
 `frames_per_update` frames after the seed frames.  Deterministic evaluation on the
 fixed placements, all in parallel, every `eval_every` rounds.
 
@@ -35,6 +36,7 @@ METHODS = ("fish", "openloop", "vinn", "bc")
 SCHEDULES = ("rounds", "interleaved")
 OT_FEATURES = ("z", "relational")
 AGENT_FEATURES = ("z", "relational")
+PRIVILEGED = ("agent", "base")
 PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
 
 
@@ -66,11 +68,14 @@ class EnvFns(NamedTuple):
     episode_length: int
     action_size: int
     guide_mask: Any  # [A]
+    # state -> float [F], privileged (the `privileged` diagnostics only); None if the env has none
+    state_features: Callable | None = None
 
 
 class Demos(NamedTuple):
     pixels: jax.Array  # uint8 [N, T+1, H, W, C] (state features [N, T+1, F] with observation="state")
     actions: jax.Array  # [N, T, A]
+    state: jax.Array | None = None  # privileged state features [N, T+1, F] (privileged=("base",) only)
 
 
 @struct.dataclass
@@ -92,6 +97,10 @@ class TrainConfig:
     # "pixels": features from the BC encoder; "state": the env's `obs` already returns
     # privileged features, used as z as they are (a perception-free diagnostic; no phase 1).
     observation: str = struct.field(pytree_node=False, default="pixels")
+    # Diagnostics between pixels and "state": the listed parts see the env's privileged
+    # state features instead of pixel features: "agent" (actor and critic), "base" (VINN's
+    # kNN keys and queries).  Phase 1 and the OT reward stay on pixels.
+    privileged: tuple = struct.field(pytree_node=False, default=())
     frames: int = struct.field(pytree_node=False, default=2000)
     parallel_envs: int = struct.field(pytree_node=False, default=10)
     seed_frames: int = struct.field(pytree_node=False, default=260)
@@ -145,6 +154,11 @@ class Program(NamedTuple):
     train: Callable  # rng -> (final carry, metrics)
 
 
+def base_kind_of(config: TrainConfig) -> str:
+    """The base policy a config runs: FISH's `base`, or the method itself."""
+    return config.base if config.method == "fish" else config.method
+
+
 def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     if config.method not in METHODS:
         raise ConfigError(f"unknown method {config.method!r}; valid: {', '.join(METHODS)}")
@@ -183,9 +197,21 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"unknown agent features {config.agent_features!r}; valid: {', '.join(AGENT_FEATURES)}")
     if config.agent_features != "z" and (config.observation != "pixels" or config.encoder != "keypoints"):
         raise ConfigError(f"agent_features={config.agent_features!r} needs the keypoint encoder")
+    privileged = tuple(config.privileged)
+    if any(p not in PRIVILEGED for p in privileged):
+        raise ConfigError(f"unknown privileged parts {privileged!r}; valid: {', '.join(PRIVILEGED)}")
+    if privileged and config.observation != "pixels":
+        raise ConfigError("privileged parts are a pixels diagnostic; observation='state' is privileged throughout")
+    if privileged and env_fns.state_features is None:
+        raise ConfigError("privileged parts need the env's state_features")
+    if "base" in privileged and (demos.state is None or base_kind_of(config) != "vinn"):
+        raise ConfigError("privileged=('base',) needs a VINN base and the demos' state features (Demos.state)")
+    state_dim = int(jax.eval_shape(env_fns.state_features, jax.eval_shape(
+        env_fns.reset, jax.random.PRNGKey(0), jnp.asarray(env_fns.eval_placements)[0])).shape[-1]) if privileged else 0
+    agent_dim = state_dim if "agent" in privileged else config.feature_dim
     # The paper tiles a_b (and a_r) so the actions are not drowned by 512-d features; keep
     # that ratio for other widths (8-d state features under tile 100 drown the features).
-    width = config.feature_dim / PAPER_FEATURE_DIM
+    width = agent_dim / PAPER_FEATURE_DIM
     config = config.for_env(env_fns).replace(ddpg=config.ddpg.replace(
         actor_tile=max(1, round(config.ddpg.actor_tile * width)),
         critic_tile=max(1, round(config.ddpg.critic_tile * width))))
@@ -196,7 +222,9 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     model = BCPolicy(action_dim=A, feature_dim=config.feature_dim, encoder_head=config.encoder,
                      remaining_head=config.bc_aux_weight > 0)
     dcfg = config.ddpg
-    base_kind = {"fish": config.base, "openloop": "openloop", "vinn": "vinn", "bc": "bc"}[config.method]
+    base_kind = base_kind_of(config)
+    priv_agent, priv_base = "agent" in privileged, "base" in privileged
+    state_feats = jax.vmap(env_fns.state_features) if privileged else None
     updates_per_round = config.episode_frames // config.frames_per_update
     capacity = max(config.rounds, 1) * P
 
@@ -216,14 +244,18 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
 
     def make_context(bc_params):
         demo_feats = encode(bc_params, demo_pixels)  # [N, T+1, D]
-        keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
+        keys, values = base_lib.demo_keys_values(jnp.asarray(demos.state, jnp.float32) if priv_base else demo_feats,
+                                                 demo_actions)
         ctx = {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
         if config.agent_features == "relational":  # read off the demos once, not per step
             roles = keypoint_roles(demo_feats)
             ctx["agent_view"] = (roles, robot_offsets_scale(demo_feats, roles))
         return ctx
 
-    def agent_view(ctx, z):
+    def agent_view(ctx, z, priv):
+        """What the actor and critic see: z, its relational view, or the privileged features."""
+        if priv_agent:
+            return priv
         if config.agent_features == "z":
             return z
         roles, scale = ctx["agent_view"]
@@ -249,37 +281,43 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         demo_idx = jax.vmap(lambda z: base_lib.nearest_demo(z, ctx["demo_feats"]))(z0)
         bases = jax.vmap(base_action, in_axes=(None, 0, None, 0))
 
+        # privileged features of the current states (zeros of no width when unused)
+        priv_of = state_feats if privileged else (lambda st: jnp.zeros((n, 0)))
+        base_input = lambda z, st: priv_of(st) if priv_base else z
+
         def step(carry, t):
             states, z, key, agent, eps = carry
             key, k = jax.random.split(key)
-            a_b = bases(ctx, z, t, demo_idx)
+            priv = priv_of(states)
+            a_b = bases(ctx, base_input(z, states), t, demo_idx)
             actor = actor_params if learner is None else agent[0].actor
             if rng is not None:
                 eps = ddpg.correlated_noise(k, eps, dcfg.noise_corr)
             if actor is None:
                 a_r, a = jnp.zeros_like(a_b), a_b
             else:
-                a_r, a = ddpg.act(dcfg, actor, agent_view(ctx, z), a_b, mask, eps=None if rng is None else eps)
+                a_r, a = ddpg.act(dcfg, actor, agent_view(ctx, z, priv), a_b, mask, eps=None if rng is None else eps)
             states = jax.vmap(env_fns.step)(states, a)
             z_next = encode(ctx["bc"], jax.vmap(env_fns.obs)(states))
             dense = jax.vmap(env_fns.dense_reward)(states)
             if learner is not None:
                 agent = learner[1](agent, t)
-            return (states, z_next, key, agent, eps), (z, a_b, a_r, dense, jax.vmap(env_fns.obs)(states) if with_frames else None)
+            return (states, z_next, key, agent, eps), (z, priv, a_b, a_r, dense,
+                                                       jax.vmap(env_fns.obs)(states) if with_frames else None)
 
         key = jax.random.PRNGKey(0) if rng is None else rng
         obs0 = jax.vmap(env_fns.obs)(states) if with_frames else None
         agent0 = None if learner is None else learner[0]
         # the AR(1) noise's start (unused by the deterministic policy, rng=None)
         eps0 = jnp.zeros((n, A)) if rng is None else jax.random.normal(jax.random.fold_in(key, T), (n, A))
-        (states, z_last, _, agent, _), (zs, a_bs, a_rs, dense, obs) = jax.lax.scan(
+        (states, z_last, _, agent, _), (zs, privs, a_bs, a_rs, dense, obs) = jax.lax.scan(
             step, (states, z0, key, agent0, eps0), jnp.arange(T))
-        a_b_last = bases(ctx, z_last, jnp.asarray(T), demo_idx)
+        a_b_last = bases(ctx, base_input(z_last, states), jnp.asarray(T), demo_idx)
         tr = lambda x: jnp.swapaxes(x, 0, 1)
+        with_last = lambda xs, last: jnp.concatenate([tr(xs), last[:, None]], 1)
         frames = jnp.concatenate([obs0[:, None], tr(obs)], 1) if with_frames else None
-        return {"z": jnp.concatenate([tr(zs), z_last[:, None]], 1),
-                "a_b": jnp.concatenate([tr(a_bs), a_b_last[:, None]], 1),
-                "a_r": tr(a_rs), "dense": tr(dense),
+        return {"z": with_last(zs, z_last), "priv": with_last(privs, priv_of(states)),
+                "a_b": with_last(a_bs, a_b_last), "a_r": tr(a_rs), "dense": tr(dense),
                 "success": jax.vmap(env_fns.success)(states).astype(jnp.float32),
                 **({"frames": frames} if with_frames else {}), **({"agent": agent} if learner is not None else {})}
 
@@ -300,8 +338,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     def init(rng, bc_params):
         k_agent, k_run = jax.random.split(rng)
         ctx = make_context(bc_params)
-        agent = ddpg.agent_init(k_agent, dcfg, config.feature_dim, A)
-        carry = Carry(k_run, agent, replay_init(capacity, T, config.feature_dim, A),
+        agent = ddpg.agent_init(k_agent, dcfg, agent_dim, A)
+        carry = Carry(k_run, agent, replay_init(capacity, T, agent_dim, A),
                       jnp.zeros(()), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
                       jnp.zeros((), jnp.int32))
         return carry, ctx
@@ -357,7 +395,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         rewards = episode_rewards(ctx, ep)
         returns = rewards.sum(-1)
         scale = jnp.where(c.round == 0, auto_reward_scale(returns, config.reward_scale_target), c.reward_scale)
-        replay = replay_add(c.replay, agent_view(ctx, ep["z"]), ep["a_b"], ep["a_r"], rewards)
+        replay = replay_add(c.replay, agent_view(ctx, ep["z"], ep["priv"]), ep["a_b"], ep["a_r"], rewards)
         frames = c.frames + P * T
         if config.schedule == "rounds":
             agent, losses = jax.lax.scan(lambda a, slot: gated_update(a, slot, replay, scale), c.agent,

@@ -93,6 +93,8 @@ def test_bad_input(tmp_path, capsys, cache, full_run):
     _fails(["--encoder", "pooled", "--out", out], capsys, "invalid choice")
     _fails(["--ot-dims", "2,x", "--out", out], capsys, "--ot-dims must be a comma list of integers")
     _fails(["--ot-dims", "2,99", "--out", out], capsys, "ot_dims must be")
+    _fails(["--privileged", "agent,critic", "--out", out], capsys, "agent, base")
+    _fails(["--privileged", "agent", "--observation", "state", "--out", out], capsys, "privileged throughout")
     assert not os.path.exists(out)
     existing = tmp_path / "existing"
     existing.mkdir()

@@ -65,3 +65,37 @@ def test_keypoint_encoder_sets_the_feature_width(peg_env, peg_demos):
     assert first(carry.agent.actor) == 64 + 12 * 3  # tiles 100 x 64/512 -> 12
     with pytest.raises(ConfigError, match="valid: dense, keypoints"):
         make_train(fns, common.as_train_demos(peg_demos), TrainConfig(encoder="pooled"))
+
+
+def test_privileged_parts_config_errors(peg_env, peg_demos):
+    fns, demos = common.env_fns(peg_env), common.as_train_demos(peg_demos)
+    with pytest.raises(ConfigError, match="valid: agent, base"):
+        make_train(fns, demos, TrainConfig(privileged=("critic",)))
+    with pytest.raises(ConfigError, match="privileged throughout"):
+        make_train(fns._replace(obs=peg_env.state_features), Demos(jnp.zeros((3, 21, 8)), jnp.zeros((3, 20, 3))),
+                   TrainConfig(observation="state", privileged=("agent",)))
+    with pytest.raises(ConfigError, match="state_features"):
+        make_train(fns._replace(state_features=None), demos, TrainConfig(privileged=("agent",)))
+    with pytest.raises(ConfigError, match="Demos.state"):
+        make_train(fns, demos, TrainConfig(privileged=("base",)))
+    with pytest.raises(ConfigError, match="VINN base"):
+        make_train(fns, demos._replace(state=jnp.zeros((3, 21, 8))), TrainConfig(base="openloop", privileged=("base",)))
+
+
+def test_privileged_agent_sees_the_state_features(peg_env, peg_demos):
+    """With privileged=("agent",) on pixels the actor, critic and replay are sized to the 8 state
+    features (tiles 2 / 1 as in the state diagnostic) while VINN's keys stay the encoder's."""
+    fns = common.env_fns(peg_env)
+    demos = common.as_train_demos(peg_demos)
+    cfg = TrainConfig(encoder="keypoints", frames=40, parallel_envs=2, bc_steps=1, bc_batch=2,
+                      privileged=("agent",), ddpg=ddpg.DDPGConfig(hidden=8, batch_size=4))
+    program = make_train(fns, demos, cfg)
+    bc = jax.eval_shape(program.pretrain, jax.random.PRNGKey(0))[0]
+    carry, ctx = jax.eval_shape(program.init, jax.random.PRNGKey(0), bc)
+    first = lambda p: jax.tree.leaves(p["params"]["Dense_0"])[-1].shape[0]
+    assert first(carry.agent.actor) == 8 + 2 * 3
+    assert carry.replay.feats.shape[-1] == 8
+    assert ctx["keys"].shape[-1] == 64
+    carry, ctx = jax.eval_shape(make_train(fns, demos._replace(state=jnp.zeros((3, 21, 8))), cfg.replace(
+        privileged=("base",))).init, jax.random.PRNGKey(0), bc)
+    assert ctx["keys"].shape[-1] == 8 and carry.replay.feats.shape[-1] == 64
