@@ -97,7 +97,7 @@ def bench_env(quick: bool) -> dict:
     import envs
     env = envs.make("peg_in_cup")
     reps = 2 if quick else 5
-    batches = (1, 16) if quick else (1, 4, 16, 64, 256)
+    batches = (4,) if quick else (1, 4, 16, 64, 256)  # quick: one compile, the harness only
     res = {"task": "peg_in_cup", "substeps": env.task.substeps, "jax_ms_per_env_step": {}}
     steps = 5
     ren, err = _mujoco_renderer(env.mj_model, env.image_size)
