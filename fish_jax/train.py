@@ -269,7 +269,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         return model.apply(ctx["bc"], z, method=BCPolicy.act_from_features)
 
     def rollout(ctx, actor_params, placements, rng, with_frames=False, learner=None):
-        """P episodes in parallel -> dict of z [P,T+1,D], a_b [P,T+1,A], a_r [P,T,A], ...
+        """P episodes in parallel -> dict of z [P,T+1,D], priv [P,T+1,F] (F = 0 unless
+        `privileged`), a_b [P,T+1,A], a_r [P,T,A], ...
 
         `learner` = (state, learn_step) runs state = learn_step(state, t) after every env
         step and acts with the latest actor, state[0].actor (the interleaved schedule); the
