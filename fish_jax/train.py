@@ -284,13 +284,12 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
 
         # privileged features of the current states (zeros of no width when unused)
         priv_of = state_feats if privileged else (lambda st: jnp.zeros((n, 0)))
-        base_input = lambda z, st: priv_of(st) if priv_base else z
 
         def step(carry, t):
             states, z, key, agent, eps = carry
             key, k = jax.random.split(key)
             priv = priv_of(states)
-            a_b = bases(ctx, base_input(z, states), t, demo_idx)
+            a_b = bases(ctx, priv if priv_base else z, t, demo_idx)
             actor = actor_params if learner is None else agent[0].actor
             if rng is not None:
                 eps = ddpg.correlated_noise(k, eps, dcfg.noise_corr)
@@ -313,11 +312,12 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         eps0 = jnp.zeros((n, A)) if rng is None else jax.random.normal(jax.random.fold_in(key, T), (n, A))
         (states, z_last, _, agent, _), (zs, privs, a_bs, a_rs, dense, obs) = jax.lax.scan(
             step, (states, z0, key, agent0, eps0), jnp.arange(T))
-        a_b_last = bases(ctx, base_input(z_last, states), jnp.asarray(T), demo_idx)
+        priv_last = priv_of(states)
+        a_b_last = bases(ctx, priv_last if priv_base else z_last, jnp.asarray(T), demo_idx)
         tr = lambda x: jnp.swapaxes(x, 0, 1)
         with_last = lambda xs, last: jnp.concatenate([tr(xs), last[:, None]], 1)
         frames = jnp.concatenate([obs0[:, None], tr(obs)], 1) if with_frames else None
-        return {"z": with_last(zs, z_last), "priv": with_last(privs, priv_of(states)),
+        return {"z": with_last(zs, z_last), "priv": with_last(privs, priv_last),
                 "a_b": with_last(a_bs, a_b_last), "a_r": tr(a_rs), "dense": tr(dense),
                 "success": jax.vmap(env_fns.success)(states).astype(jnp.float32),
                 **({"frames": frames} if with_frames else {}), **({"agent": agent} if learner is not None else {})}
