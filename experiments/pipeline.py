@@ -24,18 +24,20 @@ BC_STEPS = {"peg_in_cup": 1500}
 BC_ENCODER = {"peg_in_cup": "keypoints"}  # encoder head per task
 BC_PAD = {("peg_in_cup", "dense"): 20}  # random-shift pad per (task, encoder head)
 BC_AUX = {"peg_in_cup": 1.0}  # weight of the remaining-motion target per task
+BC_PLAY = {}  # play episodes before BC per task (fish_jax.play; taken from the online budget)
 # OT reward per (task, encoder head) with pixels (defaults: z and the cosine cost, the paper's).
 OT_RECIPE = {("peg_in_cup", "keypoints"): dict(ot_features="relational", ot_cost="euclidean")}
 # What the actor and critic see per (task, encoder head) with pixels (default: z, the paper's).
 AGENT_FEATURES = {("peg_in_cup", "keypoints"): "relational"}
 
 
-def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None) -> dict:
+def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None, play=None) -> dict:
     """The phase-1 TrainConfig fields for `task`; each argument given overrides the recipe."""
     encoder = encoder or BC_ENCODER.get(task, "dense")
     return dict(bc_steps=steps or BC_STEPS.get(task, 1000), encoder=encoder,
                 bc_pad=BC_PAD.get((task, encoder), 4) if pad is None else pad,
-                bc_aux_weight=float(BC_AUX.get(task, 0.0) if aux is None else aux))
+                bc_aux_weight=float(BC_AUX.get(task, 0.0) if aux is None else aux),
+                play_episodes=int(BC_PLAY.get(task, 0) if play is None else play))
 
 
 def ot_recipe(task: str, encoder: str, observation: str = "pixels", features=None, cost=None,
@@ -109,7 +111,7 @@ def _progress(msg):
 
 def build_config(args, env) -> TrainConfig:
     method = "fish" if args.method == "reward-check" else args.method
-    bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux)
+    bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux, args.play_episodes)
     ot = ot_recipe(env.name, bc["encoder"], args.observation, args.ot_features, args.ot_cost, args.ot_dims)
     agent = agent_recipe(env.name, bc["encoder"], args.observation, args.agent_features)
     return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward,
@@ -134,6 +136,7 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     digest = common.demos_digest(demos)
     variant = "" if cfg.encoder == "dense" else f"_{cfg.encoder}"  # the paper's recipe keeps the old names
     variant += f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else ""
+    variant += f"_play{cfg.play_episodes}w{cfg.bc_motion_weight:g}b{cfg.bc_play_batch}" if cfg.play_episodes else ""
     paths = [os.path.join(cache_dir, env.name,
                           f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_pad{cfg.bc_pad}{variant}_{digest}")
              for s in seeds]
@@ -256,7 +259,7 @@ def run_experiment(args, env, demos, eval_placements):
         common.save_tree(latest, carry, {**meta, "round": json.dumps(done_rounds)})
         h = history[-1]
         ev = np.nanmean(h["eval_success"]) if not np.all(np.isnan(h["eval_success"])) else float("nan")
-        _progress(f"frames {int(h['frames'][0])}/{cfg.rounds * cfg.episode_frames}  "
+        _progress(f"frames {int(h['frames'][0])}/{cfg.play_frames + cfg.rounds * cfg.episode_frames}  "
                   f"{args.reward} return {np.mean(h['episode_return']):.3f}  offset {np.mean(h['mean_abs_offset']):.3f}  "
                   f"eval success {ev:.2f}  [{time.time() - t0:.0f} s]")
     timing["online"] = time.time() - t0 - compile_time

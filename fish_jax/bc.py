@@ -5,7 +5,13 @@ Optionally (`aux_weight > 0`) a linear head on z also regresses each frame's
 i.e. where the demo's end effector is still going to move.  With delta-position actions
 that is the offset from the tip to the goal, so the encoder is asked to represent it
 continuously rather than only to recognise the demo and the phase; it needs nothing
-beyond the demos.  See ARCHITECTURE.md, "Encoder head and BC's remaining-motion target"."""
+beyond the demos.  See ARCHITECTURE.md, "Encoder head and BC's remaining-motion target".
+
+Optionally (`motion_weight > 0`, with play frames from fish_jax.play) a second linear
+head reads the robot's own motion between two frames of one play episode off the
+difference of their features.  Both frames get the same random shift, so the target is
+shift-invariant (an absolute position target is not: the shift moves the whole image).
+See ARCHITECTURE.md, "Play frames"."""
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -39,12 +45,15 @@ class BCPolicy(nn.Module):
     hidden: int = 1024
     encoder_head: str = "dense"
     remaining_head: bool = False
+    motion_head: bool = False
 
     def setup(self):
         self.encoder = Encoder(feature_dim=self.feature_dim, head=self.encoder_head)
         self.head = BCHead(self.action_dim, self.hidden)
         if self.remaining_head:
             self.remaining = nn.Dense(self.action_dim)
+        if self.motion_head:
+            self.motion = nn.Dense(self.action_dim)
 
     def __call__(self, obs):
         return self.head(self.encoder(obs))
@@ -60,9 +69,15 @@ class BCPolicy(nn.Module):
         return self.remaining(z)
 
     def act_and_remaining(self, obs):
-        """(action, predicted remaining motion or None); also what `bc_init` initialises through."""
+        """(action, predicted remaining motion or None)."""
         z = self.encoder(obs)
         return self.head(z), (self.remaining(z) if self.remaining_head else None)
+
+    def all_heads(self, obs):
+        """(action, remaining motion or None, past motion or None); what `bc_init` initialises through."""
+        z = self.encoder(obs)
+        return (self.head(z), self.remaining(z) if self.remaining_head else None,
+                self.motion(z) if self.motion_head else None)
 
 
 class BCState(NamedTuple):
@@ -72,16 +87,27 @@ class BCState(NamedTuple):
 
 
 def bc_init(rng, model: BCPolicy, obs_shape, lr: float = 1e-4) -> BCState:
-    params = model.init(rng, jnp.zeros((1,) + tuple(obs_shape), jnp.uint8), method=BCPolicy.act_and_remaining)
+    params = model.init(rng, jnp.zeros((1,) + tuple(obs_shape), jnp.uint8), method=BCPolicy.all_heads)
     return BCState(params, optax.adam(lr).init(params), jnp.zeros((), jnp.int32))
 
 
-def bc_loss(params, model: BCPolicy, obs, actions, remaining=None, aux_weight: float = 0.0):
-    """Action MSE, plus `aux_weight` x the remaining-motion MSE when the model has that head."""
-    act, rem = model.apply(params, obs, method=BCPolicy.act_and_remaining)
-    loss = jnp.mean((act - actions) ** 2)
+def bc_loss(params, model: BCPolicy, obs, actions, remaining=None, aux_weight: float = 0.0,
+            pairs=None, pair_motion=None, motion_weight: float = 0.0):
+    """Action MSE, plus `aux_weight` x the remaining-motion MSE and `motion_weight` x the
+    pair-motion MSE when the model has those heads.  `pairs` [B', H, W, 2C]: two frames
+    of one play episode stacked on channels; `pair_motion` [B', A]: the robot's motion
+    from the first to the second, which the motion head must read off the difference of
+    their features (so an image shift common to both frames cancels)."""
+    c = obs.shape[-1]
+    rows = obs if pairs is None else jnp.concatenate([obs, pairs[..., :c], pairs[..., c:]])
+    act, rem, past = model.apply(params, rows, method=BCPolicy.all_heads)
+    n = actions.shape[0]
+    loss = jnp.mean((act[:n] - actions) ** 2)
     if rem is not None and aux_weight > 0:
-        loss = loss + aux_weight * jnp.mean((rem - remaining) ** 2)
+        loss = loss + aux_weight * jnp.mean((rem[:n] - remaining) ** 2)
+    if pairs is not None and motion_weight > 0:
+        m = pairs.shape[0]
+        loss = loss + motion_weight * jnp.mean((past[n + m:] - past[n:n + m] - pair_motion) ** 2)
     return loss
 
 
@@ -90,24 +116,44 @@ def remaining_motion(actions):
     return jnp.flip(jnp.cumsum(jnp.flip(actions, -2), -2), -2)
 
 
+def past_motion(actions):
+    """Sum of the actions before each frame, [..., T, A] -> [..., T+1, A] (0 at the first frame):
+    with delta-position actions, where the end effector was commanded to, relative to home."""
+    zero = jnp.zeros_like(actions[..., :1, :])
+    return jnp.concatenate([zero, jnp.cumsum(actions, -2)], -2)
+
+
 def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e-4, pad: int = 4,
-              remaining=None, aux_weight: float = 0.0):
-    """One Adam step on a batch with random-shift augmentation; returns (state, loss)."""
+              remaining=None, aux_weight: float = 0.0, pairs=None, pair_motion=None,
+              motion_weight: float = 0.0):
+    """One Adam step on a batch with random-shift augmentation (one shift per pair); returns (state, loss)."""
     obs = random_shift(rng, obs, pad)
-    loss, g = jax.value_and_grad(bc_loss)(state.params, model, obs, actions, remaining, aux_weight)
+    if pairs is not None:
+        pairs = random_shift(jax.random.fold_in(rng, 1), pairs, pad)
+    loss, g = jax.value_and_grad(bc_loss)(state.params, model, obs, actions, remaining, aux_weight,
+                                          pairs, pair_motion, motion_weight)
     upd, opt = optax.adam(lr).update(g, state.opt_state, state.params)
     return BCState(optax.apply_updates(state.params, upd), opt, state.step + 1), loss
 
 
 def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, batch_size: int = 64,
-                lr: float = 1e-4, pad: int = 4, aux_weight: float = 0.0):
+                lr: float = 1e-4, pad: int = 4, aux_weight: float = 0.0, play_pixels=None, play_motion=None,
+                motion_weight: float = 0.0, play_batch: int = 0):
     """BC on demos: pixels uint8[N, T+1, H, W, C], actions [N, T, A] -> (params, losses [steps]).
 
     Pairs (o_t, a_t) for t < T are sampled uniformly; a pure scan, vmappable over rng.
     `aux_weight` weighs the remaining-motion target (module doc; needs `model.remaining_head`).
+    `motion_weight` weighs the pair-motion target (needs `model.motion_head`; `bc_loss`) on
+    `play_batch` pairs of frames per step, each drawn from one episode of `play_pixels`
+    uint8[E, T+1, H, W, C] with the robot's past motion `play_motion` [E, T+1, A]
+    (fish_jax.play).
     """
     if aux_weight > 0 and not model.remaining_head:
         raise ValueError("aux_weight > 0 needs a BCPolicy with remaining_head=True")
+    if motion_weight > 0 and not model.motion_head:
+        raise ValueError("motion_weight > 0 needs a BCPolicy with motion_head=True")
+    if play_batch and (play_pixels is None or play_motion is None or motion_weight <= 0):
+        raise ValueError("play_batch > 0 needs play_pixels, play_motion and motion_weight > 0")
     n, t, a = actions.shape
     obs = pixels[:, :t].reshape((n * t,) + pixels.shape[2:])
     acts = actions.reshape(n * t, a)
@@ -118,7 +164,14 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
     def body(s, key):
         k1, k2 = jax.random.split(key)
         idx = jax.random.randint(k1, (batch_size,), 0, n * t)
-        s, loss = bc_update(s, model, obs[idx], acts[idx], k2, lr, pad, rem[idx], aux_weight)
+        pairs = pair_motion = None
+        if play_batch:
+            e, t1, t2 = jax.random.randint(jax.random.fold_in(k1, 1), (3, play_batch), 0,
+                                           jnp.array([[play_pixels.shape[0]], [t + 1], [t + 1]]))
+            pairs = jnp.concatenate([play_pixels[e, t1], play_pixels[e, t2]], -1)
+            pair_motion = play_motion[e, t2] - play_motion[e, t1]
+        s, loss = bc_update(s, model, obs[idx], acts[idx], k2, lr, pad, rem[idx], aux_weight, pairs, pair_motion,
+                            motion_weight)
         return s, loss
 
     state, losses = jax.lax.scan(body, state, jax.random.split(k_loop, steps))
