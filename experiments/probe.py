@@ -7,10 +7,11 @@ at the steps where the residual must correct it?
 Rolls out the expert steering for a displaced goal (the cup plus a uniform offset of up
 to +-4 cm per axis, the size of VINN's error) on random placements, so that in the
 insertion phase the tip sits off the cup by a known amount.  Encodes every frame with
-the seed's cached BC encoder (trained if missing) and fits a ridge readout from z to
-(cup - tip) xy, separately for the approach (steps 4-11, where a residual can still
-steer) and the insertion (steps 12-19): 120 episodes to fit, 30 to choose the ridge
-weight, 50 to report RMSE, beside the RMSE of predicting the mean (the spread).
+the seed's cached BC encoder (trained if missing) and fits ridge readouts from z to
+(cup - tip) xy, the tip's xy and the cup's xy, separately for the approach (steps 4-11,
+where a residual can still steer) and the insertion (steps 12-19): 120 episodes to fit,
+30 to choose the ridge weight, 50 to report RMSE, beside the RMSE of predicting the mean
+(the spread).
 With BC's remaining-motion head (`--bc-aux`), it also reports that head's own
 prediction, unfitted: the predicted remaining motion's xy times the action's step size,
 against the same (cup - tip) xy on the same 50 test episodes.
@@ -49,12 +50,14 @@ def main(argv=None):
     p.add_argument("--bc-pad", type=int, default=None, help="default: the task's recipe")
     p.add_argument("--encoder", default=None, choices=HEADS, help="default: the task's recipe")
     p.add_argument("--bc-aux", type=float, default=None, help="default: the task's recipe")
+    p.add_argument("--play-episodes", type=int, default=None, help="default: the task's recipe")
     p.add_argument("--episodes", type=int, default=200)
     args = p.parse_args(argv)
     env = envs.make("peg_in_cup")
     demos = common.get_demos(env)
     fns = common.env_fns(env)
-    cfg = TrainConfig(**pipeline.bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux)).for_env(fns)
+    cfg = TrainConfig(**pipeline.bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux,
+                                                args.play_episodes)).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
     _, k_bc, _ = common.seed_keys([args.seed])
     bc = jax.tree.map(lambda x: x[0], pipeline.phase1(program, cfg, env, demos, [args.seed], k_bc,
@@ -67,16 +70,17 @@ def main(argv=None):
 
         def body(s, _):
             a = env.task.expert_action(env.mjx_model, s.data, placement + offset, s.t)
-            return env.step(s, a), (s.obs, placement - tip_position(s.data)[:2])
+            return env.step(s, a), (s.obs, tip_position(s.data)[:2])
 
         return jax.lax.scan(body, s, None, length=env.episode_length)[1]
 
     n = args.episodes
     placements = env.sample_placements(jax.random.PRNGKey(5), n)
     offsets = jax.random.uniform(jax.random.PRNGKey(6), (n, 2), minval=-0.04, maxval=0.04)
-    obs, rel = jax.jit(jax.vmap(episode))(placements, offsets)
+    obs, tip = jax.jit(jax.vmap(episode))(placements, offsets)
     z = jax.jit(lambda o: model.apply(bc, o.reshape((-1,) + o.shape[-3:]), method=BCPolicy.encode))(obs)
-    z, rel = np.asarray(z).reshape(n, env.episode_length, -1), np.asarray(rel)
+    z, tip = np.asarray(z).reshape(n, env.episode_length, -1), np.asarray(tip)
+    cup = np.broadcast_to(np.asarray(placements)[:, None], tip.shape)
     head = None
     if model.remaining_head:
         rem = jax.jit(lambda f: model.apply(bc, f, method=BCPolicy.remaining_from_features))(z)
@@ -86,18 +90,19 @@ def main(argv=None):
     rmse = lambda sq: float(np.sqrt(sq.mean()))
     lams = [10.0 ** k for k in range(-3, 3)]
     print(f"BC {cfg.bc_steps} steps, pad {cfg.bc_pad}, {cfg.encoder} head, aux {cfg.bc_aux_weight:g}, "
-          f"seed {args.seed}: ridge readout of (cup - tip) xy from z")
-    for name, steps in (("approach", slice(4, 12)), ("insertion", slice(12, env.episode_length))):
-        zs, rs = z[:, steps], rel[:, steps]
-        val_err = [rmse(_ridge_squared_errors(flat(zs[:fit]), flat(rs[:fit]), flat(zs[fit:val]), flat(rs[fit:val]),
-                                              lam)) for lam in lams]
-        lam = lams[int(np.argmin(val_err))]
-        test = rmse(_ridge_squared_errors(flat(zs[:val]), flat(rs[:val]), flat(zs[val:]), flat(rs[val:]), lam))
-        spread = rmse(((rs[val:] - rs[:val].mean((0, 1))) ** 2).sum(-1))  # predict the mean
-        print(f"  {name} (steps {steps.start}-{steps.stop - 1}): RMSE {test * 100:.2f} cm "
-              f"(predicting the mean: {spread * 100:.2f} cm; ridge weight {lam:g})"
-              + ("" if head is None else
-                 f"; remaining-motion head {rmse(((head[val:, steps] - rs[val:]) ** 2).sum(-1)) * 100:.2f} cm"))
+          f"play {cfg.play_episodes}, seed {args.seed}: ridge readouts from z, RMSE")
+    for target, ys in (("cup - tip", cup - tip), ("tip", tip), ("cup", cup)):
+        for name, steps in (("approach", slice(4, 12)), ("insertion", slice(12, env.episode_length))):
+            zs, rs = z[:, steps], ys[:, steps]
+            val_err = [rmse(_ridge_squared_errors(flat(zs[:fit]), flat(rs[:fit]), flat(zs[fit:val]),
+                                                  flat(rs[fit:val]), lam)) for lam in lams]
+            lam = lams[int(np.argmin(val_err))]
+            test = rmse(_ridge_squared_errors(flat(zs[:val]), flat(rs[:val]), flat(zs[val:]), flat(rs[val:]), lam))
+            spread = rmse(((rs[val:] - rs[:val].mean((0, 1))) ** 2).sum(-1))  # predict the mean
+            print(f"  {target} xy, {name} (steps {steps.start}-{steps.stop - 1}): RMSE {test * 100:.2f} cm "
+                  f"(predicting the mean: {spread * 100:.2f} cm; ridge weight {lam:g})"
+                  + ("" if head is None or target != "cup - tip" else
+                     f"; remaining-motion head {rmse(((head[val:, steps] - rs[val:]) ** 2).sum(-1)) * 100:.2f} cm"))
 
 
 if __name__ == "__main__":
