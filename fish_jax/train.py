@@ -220,8 +220,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     if config.agent_features != "z" and (config.observation != "pixels" or config.encoder != "keypoints"):
         raise ConfigError(f"agent_features={config.agent_features!r} needs the keypoint encoder")
     privileged = tuple(config.privileged)
-    if any(p not in PRIVILEGED for p in privileged):
-        raise ConfigError(f"unknown privileged parts {privileged!r}; valid: {', '.join(PRIVILEGED)}")
+    if any(p not in PRIVILEGED for p in privileged) or len(set(privileged)) != len(privileged):
+        raise ConfigError(f"privileged must list distinct parts, got {privileged!r}; valid: {', '.join(PRIVILEGED)}")
     if privileged and config.observation != "pixels":
         raise ConfigError("privileged parts are a pixels diagnostic; observation='state' is privileged throughout")
     if privileged and env_fns.state_features is None:

@@ -71,6 +71,8 @@ def test_privileged_parts_config_errors(peg_env, peg_demos):
     fns, demos = common.env_fns(peg_env), common.as_train_demos(peg_demos)
     with pytest.raises(ConfigError, match="valid: agent, base"):
         make_train(fns, demos, TrainConfig(privileged=("critic",)))
+    with pytest.raises(ConfigError, match="distinct parts"):
+        make_train(fns, demos, TrainConfig(privileged=("agent", "agent")))
     with pytest.raises(ConfigError, match="privileged throughout"):
         make_train(fns._replace(obs=peg_env.state_features), Demos(jnp.zeros((3, 21, 8)), jnp.zeros((3, 20, 3))),
                    TrainConfig(observation="state", privileged=("agent",)))
