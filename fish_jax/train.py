@@ -27,9 +27,9 @@ from flax import struct
 from fish_jax import base as base_lib
 from fish_jax import ddpg
 from fish_jax.bc import BCPolicy, pretrain_bc
-from fish_jax.play import collect_play
 from fish_jax.encoder import HEADS, encoder_feature_dim
 from fish_jax.ot import COSTS, auto_reward_scale, ot_rewards
+from fish_jax.play import collect_play
 from fish_jax.relational import keypoint_roles, relational_features, robot_offsets, robot_offsets_scale
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
@@ -432,7 +432,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         ev = jax.lax.cond(do_eval, lambda: evaluate(ctx, agent.actor, eval_placements),
                           lambda: jax.tree.map(lambda x: jnp.full_like(x, jnp.nan),
                                                jax.eval_shape(evaluate, ctx, agent.actor, eval_placements)))
-        metrics = {"frames": frames + config.play_frames, "updates": c.updates + allowed, "episode_return": returns.mean(),
+        metrics = {"frames": frames + config.play_frames,  # online frames, play included
+                   "updates": c.updates + allowed, "episode_return": returns.mean(),
                    "reward_scale": scale, "train_success": ep["success"].mean(),
                    "train_final_dense": ep["dense"][:, -1].mean(),
                    "mean_abs_offset": jnp.sum(jnp.abs(ep["a_r"]) * mask) / (P * T * jnp.maximum(mask.sum(), 1)),
