@@ -98,9 +98,12 @@ def main(argv=None):
                                                   flat(rs[fit:val]), lam)) for lam in lams]
             lam = lams[int(np.argmin(val_err))]
             test = rmse(_ridge_squared_errors(flat(zs[:val]), flat(rs[:val]), flat(zs[val:]), flat(rs[val:]), lam))
+            per_axis = [rmse(_ridge_squared_errors(flat(zs[:val]), flat(rs[:val])[:, ax:ax + 1], flat(zs[val:]),
+                                                   flat(rs[val:])[:, ax:ax + 1], lam)) for ax in (0, 1)]
             spread = rmse(((rs[val:] - rs[:val].mean((0, 1))) ** 2).sum(-1))  # predict the mean
             print(f"  {target} xy, {name} (steps {steps.start}-{steps.stop - 1}): RMSE {test * 100:.2f} cm "
-                  f"(predicting the mean: {spread * 100:.2f} cm; ridge weight {lam:g})"
+                  f"(x {per_axis[0] * 100:.2f}, y {per_axis[1] * 100:.2f}; "
+                  f"predicting the mean: {spread * 100:.2f} cm; ridge weight {lam:g})"
                   + ("" if head is None or target != "cup - tip" else
                      f"; remaining-motion head {rmse(((head[val:, steps] - rs[val:]) ** 2).sum(-1)) * 100:.2f} cm"))
 
