@@ -8,7 +8,7 @@ from fish_jax.bc import BCPolicy, bc_loss, past_motion, pretrain_bc
 from fish_jax.play import collect_play, play_actions
 from fish_jax.train import ConfigError, Demos, EnvFns, TrainConfig, make_train
 
-T, A, H = 6, 2, 8
+T, A, H = 6, 2, 16
 
 
 def _toy_env_fns():
@@ -82,6 +82,20 @@ def test_play_bad_input():
         make_train(fns, demos, TrainConfig(frames=60, play_episodes=10))
     with pytest.raises(ConfigError, match="bc_motion_weight > 0"):
         make_train(fns, demos, TrainConfig(play_episodes=2, bc_motion_weight=0.0))
+
+
+def test_make_train_pretrains_on_play_frames():
+    """Phase 1 with play: the play rollout runs inside the jitted pretrain and the motion head is trained."""
+    fns = _toy_env_fns()
+    demos = Demos(pixels=jnp.zeros((2, T + 1, H, H, 3), jnp.uint8), actions=jnp.full((2, T, A), 0.3))
+    cfg = TrainConfig(frames=60, parallel_envs=2, play_episodes=2, bc_steps=3, bc_batch=4, bc_play_batch=2,
+                      encoder="keypoints", bc_lr=1e-2)
+    params, losses = jax.jit(make_train(fns, demos, cfg).pretrain)(jax.random.PRNGKey(0))
+    assert losses.shape == (3,) and bool(jnp.isfinite(losses).all())
+    assert "motion" in params["params"]
+    # without play the same program has no motion head and a different (smaller) loss
+    params0, losses0 = jax.jit(make_train(fns, demos, cfg.replace(play_episodes=0)).pretrain)(jax.random.PRNGKey(0))
+    assert "motion" not in params0["params"] and float(losses0[0]) < float(losses[0])
 
 
 def test_play_frames_come_out_of_the_online_budget():
