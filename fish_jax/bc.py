@@ -68,11 +68,6 @@ class BCPolicy(nn.Module):
         """Predicted remaining motion from features (needs `remaining_head`)."""
         return self.remaining(z)
 
-    def act_and_remaining(self, obs):
-        """(action, predicted remaining motion or None)."""
-        z = self.encoder(obs)
-        return self.head(z), (self.remaining(z) if self.remaining_head else None)
-
     def all_heads(self, obs):
         """(action, remaining motion or None, past motion or None); what `bc_init` initialises through."""
         z = self.encoder(obs)

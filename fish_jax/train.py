@@ -189,7 +189,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     if config.observation not in ("pixels", "state"):
         raise ConfigError(f"unknown observation {config.observation!r}; valid: pixels, state")
     if config.play_episodes:
-        play_frames = config.play_episodes * int(env_fns.episode_length)
+        play_frames = config.for_env(env_fns).play_frames
         if config.play_episodes < 0 or config.observation != "pixels":
             raise ConfigError("play_episodes must be >= 0, and play needs pixels (it trains the encoder)")
         if config.bc_motion_weight <= 0 or config.bc_play_batch <= 0:
