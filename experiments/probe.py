@@ -29,7 +29,7 @@ def _ridge_squared_errors(x_tr, y_tr, x_te, y_te, lam):
     xm, ym = x_tr.mean(0), y_tr.mean(0)
     a = x_tr - xm
     w = np.linalg.solve(a.T @ a + lam * np.eye(a.shape[1]), a.T @ (y_tr - ym))
-    return (((x_te - xm) @ w + ym - y_te) ** 2).sum(-1)  # squared error per test sample
+    return ((x_te - xm) @ w + ym - y_te) ** 2  # squared error per test sample and output (fitted apart)
 
 
 def main(argv=None):
@@ -95,11 +95,10 @@ def main(argv=None):
         for name, steps in (("approach", slice(4, 12)), ("insertion", slice(12, env.episode_length))):
             zs, rs = z[:, steps], ys[:, steps]
             val_err = [rmse(_ridge_squared_errors(flat(zs[:fit]), flat(rs[:fit]), flat(zs[fit:val]),
-                                                  flat(rs[fit:val]), lam)) for lam in lams]
+                                                  flat(rs[fit:val]), lam).sum(-1)) for lam in lams]
             lam = lams[int(np.argmin(val_err))]
-            test = rmse(_ridge_squared_errors(flat(zs[:val]), flat(rs[:val]), flat(zs[val:]), flat(rs[val:]), lam))
-            per_axis = [rmse(_ridge_squared_errors(flat(zs[:val]), flat(rs[:val])[:, ax:ax + 1], flat(zs[val:]),
-                                                   flat(rs[val:])[:, ax:ax + 1], lam)) for ax in (0, 1)]
+            sq = _ridge_squared_errors(flat(zs[:val]), flat(rs[:val]), flat(zs[val:]), flat(rs[val:]), lam)
+            test, per_axis = rmse(sq.sum(-1)), [rmse(sq[:, ax]) for ax in (0, 1)]
             spread = rmse(((rs[val:] - rs[:val].mean((0, 1))) ** 2).sum(-1))  # predict the mean
             print(f"  {target} xy, {name} (steps {steps.start}-{steps.stop - 1}): RMSE {test * 100:.2f} cm "
                   f"(x {per_axis[0] * 100:.2f}, y {per_axis[1] * 100:.2f}; "
