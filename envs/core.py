@@ -91,7 +91,8 @@ class Env:
     """A task bound to its MuJoCo/MJX models, image size and frame stack."""
 
     def __init__(self, task: Task, *, image_size: int = 84, frame_stack: int = 1,
-                 solver_iterations: int = 5, ls_iterations: int = 8, render: bool = True):
+                 solver_iterations: int = 5, ls_iterations: int = 8, render: bool = True,
+                 shadows: bool = False):
         if frame_stack < 1:
             raise ValueError(f"frame_stack must be >= 1, got {frame_stack}")
         self.task = task
@@ -101,6 +102,10 @@ class Env:
         # render=False leaves `obs` a black image: for runs that read only privileged
         # state (the state diagnostic), where the ray caster would be wasted work.
         self.render = bool(render)
+        # Hard shadows from the scene's lights, as MuJoCo's renderer draws them (a depth
+        # cue for a single external camera).  Off by default: session 10's probe found
+        # the BC encoder no better at locating the peg with them (ARCHITECTURE.md).
+        self.shadows = bool(shadows)
         mj_model = mujoco.MjModel.from_xml_string(task.xml)
         mj_model.opt.iterations = solver_iterations
         mj_model.opt.ls_iterations = ls_iterations
@@ -123,7 +128,8 @@ class Env:
         """The observation camera's uint8[H, W, 3] image of `data` (kinematics must be current)."""
         if not self.render:
             return jnp.zeros((self.image_size, self.image_size, 3), jnp.uint8)
-        return renderer.render(self.mjx_model, data, self.camera_id, self.image_size, self.image_size)
+        return renderer.render(self.mjx_model, data, self.camera_id, self.image_size, self.image_size,
+                               shadows=self.shadows)
 
     def _refresh(self, data: mjx.Data) -> mjx.Data:
         # mjx.step leaves positions of bodies/cameras from before its last integration.

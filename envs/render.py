@@ -4,7 +4,8 @@ One primary ray per pixel through the pixel centre, analytic intersection with e
 visible geom (plane, box, sphere, capsule, ellipsoid, cylinder), nearest hit wins.
 Shading is Lambertian: MuJoCo's default headlight (ambient 0.1, diffuse 0.4, along the
 view direction) plus the model's lights (directional, or spot/point treated as a point
-source at `light_pos`), no shadows or textures.
+source at `light_pos`) with hard shadows from every visible geom for the lights that
+cast them, no textures.
 
 Geom types and groups are read from the model as static NumPy arrays, so the per-type
 intersection code is chosen at trace time; everything else is traced, which makes
@@ -185,6 +186,32 @@ def _local_normal(typ, p, size):
     return jax.nn.one_hot(face, 3) * jnp.sign(p)
 
 
+def _ray_params(model, data, geoms: np.ndarray, origin, dirs):
+    """Ray parameter of every ray's first hit with each of `geoms` ([R, G], inf for a
+    miss) and the geom ids in column order.  origin: [3] (shared) or [R, 3]; dirs:
+    unit [R, 3] or [3] (shared)."""
+    gtype = np.asarray(model.geom_type)
+    origin, dirs = jnp.atleast_2d(origin), jnp.atleast_2d(dirs)
+    ts, ids = [], []
+    for typ in SUPPORTED_TYPES:
+        idx = geoms[gtype[geoms] == typ]
+        if idx.size == 0:
+            continue
+        pos, mat = data.geom_xpos[idx], data.geom_xmat[idx].reshape(-1, 3, 3)
+        if origin.shape[0] == 1:
+            o_l = jnp.einsum("gji,gj->ig", mat, origin - pos)[:, None]  # [3, 1, G]
+        else:
+            o_l = tuple(sum(mat[None, :, j, i] * (origin[:, j:j + 1] - pos[None, :, j])
+                            for j in range(3)) for i in range(3))
+        # Elementwise, not an einsum: XLA then fuses the rotation into each type's
+        # intersection loop instead of writing [3, P, G] to memory first.
+        d_l = tuple(sum(mat[None, :, j, i] * dirs[:, j:j + 1] for j in range(3)) for i in range(3))
+        size = model.geom_size[idx].T[:, None]  # [3, 1, G]
+        ts.append(_DEPTH[typ](tuple(o_l), d_l, tuple(size)))
+        ids.append(idx)
+    return jnp.concatenate(ts, 1), np.concatenate(ids).astype(np.int32)
+
+
 def cast(model, data, camera, height: int, width: int, groups: Sequence[int] = DEFAULT_GROUPS):
     """Cast the camera's rays: (depth [P], geom id [P] or -1, world normal [P, 3], ray dirs)."""
     origin, dirs = camera_rays(model, data, camera, height, width)
@@ -193,21 +220,7 @@ def cast(model, data, camera, height: int, width: int, groups: Sequence[int] = D
     n_pix = dirs.shape[0]
     if visible.size == 0:
         return jnp.full(n_pix, _INF), jnp.full(n_pix, -1, jnp.int32), jnp.zeros((n_pix, 3)), dirs
-    ts, ids = [], []
-    for typ in SUPPORTED_TYPES:
-        idx = visible[gtype[visible] == typ]
-        if idx.size == 0:
-            continue
-        pos, mat = data.geom_xpos[idx], data.geom_xmat[idx].reshape(-1, 3, 3)
-        o_l = jnp.einsum("gji,gj->ig", mat, origin[None] - pos)[:, None]  # [3, 1, G]
-        # Elementwise, not an einsum: XLA then fuses the rotation into each type's
-        # intersection loop instead of writing [3, P, G] to memory first.
-        d_l = tuple(sum(mat[None, :, j, i] * dirs[:, j:j + 1] for j in range(3)) for i in range(3))
-        size = model.geom_size[idx].T[:, None]  # [3, 1, G]
-        ts.append(_DEPTH[typ](tuple(o_l), d_l, tuple(size)))
-        ids.append(idx)
-    ids_all = np.concatenate(ids).astype(np.int32)
-    t_all = jnp.concatenate(ts, 1)
+    t_all, ids_all = _ray_params(model, data, visible, origin, dirs)
     best = jnp.argmin(t_all, 1)
     depth = jnp.min(t_all, 1)
     hit = depth < _INF / 2
@@ -233,9 +246,25 @@ def segmentation(model, data, camera, height: int, width: int,
     return geom.reshape(height, width)
 
 
+def _shadowed(model, data, groups, point, normal, to_light, dist) -> jax.Array:
+    """1.0 where a visible geom lies between the surface point and a shadow-casting light
+    ([P, L]), else 0.0.  The shadow ray starts just off the surface, on the lit side."""
+    visible = _visible_geoms(model, groups)
+    origin = point + 1e-4 * normal
+    out = []
+    for light in range(model.nlight):
+        t, _ = _ray_params(model, data, visible, origin, to_light[:, light])
+        out.append(jnp.min(t, 1) < dist[:, light])
+    cast_shadow = jnp.asarray(model.light_castshadow, jnp.float32)
+    return jnp.stack(out, 1).astype(jnp.float32) * cast_shadow[None]
+
+
 def render(model, data, camera, height: int, width: int,
-           groups: Sequence[int] = DEFAULT_GROUPS, background=(0.0, 0.0, 0.0)) -> jax.Array:
-    """Shaded RGB image (uint8[H, W, 3]) from the named or numbered camera."""
+           groups: Sequence[int] = DEFAULT_GROUPS, background=(0.0, 0.0, 0.0),
+           shadows: bool = True) -> jax.Array:
+    """Shaded RGB image (uint8[H, W, 3]) from the named or numbered camera.  With
+    `shadows`, the model's lights that cast shadows (MuJoCo's default) light only the
+    surface points no visible geom hides from them, as MuJoCo's renderer does."""
     depth, geom, normal, dirs = cast(model, data, camera, height, width, groups)
     cid = camera_id(model, camera)
     hit = geom >= 0
@@ -248,8 +277,11 @@ def render(model, data, camera, height: int, width: int,
         directional = jnp.asarray(model.light_type) == LIGHT_DIRECTIONAL  # [L]
         to_light = jnp.where(directional[None, :, None], -model.light_dir[None],
                              model.light_pos[None] - point[:, None])  # [P, L, 3]
+        dist = jnp.where(directional[None], _INF / 2, jnp.linalg.norm(to_light, axis=-1))  # [P, L]
         to_light = to_light / (jnp.linalg.norm(to_light, axis=-1, keepdims=True) + 1e-12)
         lam = jnp.clip(jnp.einsum("pi,pli->pl", normal, to_light), 0, 1)
+        if shadows:
+            lam = lam * (1.0 - _shadowed(model, data, groups, point, normal, to_light, dist))
         active = jnp.asarray(model.light_active, jnp.float32)[None, :, None]
         light = light + jnp.sum(active * (model.light_ambient[None] + lam[..., None] * model.light_diffuse[None]), 1)
     rgb = model.geom_rgba[jnp.maximum(geom, 0), :3] * jnp.clip(light, 0, 1)

@@ -52,7 +52,7 @@ def get_demos(env: Env, path: str | None = None, cache_dir: str = DEFAULT_CACHE)
     """Demos from `path` (validated) or the cache, keyed by the task's full definition (made on first use)."""
     if path is not None:
         return load_demos(path, env)
-    scene = hashlib.sha1(repr((env.task, env.image_size, env.frame_stack)).encode()).hexdigest()[:10]
+    scene = hashlib.sha1(repr((env.task, env.image_size, env.frame_stack, env.shadows)).encode()).hexdigest()[:10]
     cached = os.path.join(cache_dir, env.name, f"demos_{env.image_size}px_fs{env.frame_stack}_{scene}.npz")
     if os.path.exists(cached):
         return load_demos(cached, env)

@@ -99,3 +99,56 @@ def test_bad_camera():
     mm = mjx.put_model(m)
     with pytest.raises(ValueError, match="not found"):
         R.camera_id(mm, "nope")
+
+
+def _shadow_agreement(mj_model, data, camera, size=64):
+    """Pixels the shadows darken (render with against without) vs MuJoCo's own ray
+    caster (`mj_ray`) from each visible surface point towards each light."""
+    mm, dx = mjx.put_model(mj_model), mjx.put_data(mj_model, data)
+    shaded = np.asarray(R.render(mm, dx, camera, size, size)).astype(int)
+    lit = np.asarray(R.render(mm, dx, camera, size, size, shadows=False)).astype(int)
+    darker = (np.abs(lit - shaded).max(-1) > 0).reshape(-1)
+    depth, geom, normal, dirs = (np.asarray(x, np.float64) for x in R.cast(mm, dx, camera, size, size))
+    normal = np.where((normal * dirs).sum(-1, keepdims=True) > 0, -normal, normal)
+    point = data.cam_xpos[R.camera_id(mm, camera)] + depth[:, None] * dirs
+    groups, gid = np.array([1, 1, 1, 0, 0, 0], np.uint8), np.zeros(1, np.int32)
+    expected, judged = np.zeros(len(depth), bool), geom >= 0
+    for p in np.flatnonzero(geom >= 0):
+        for light in range(mj_model.nlight):
+            if mj_model.light_type[light] == R.LIGHT_DIRECTIONAL:
+                vec, dist = -mj_model.light_dir[light], np.inf
+            else:
+                vec = mj_model.light_pos[light] - point[p]
+                dist = np.linalg.norm(vec)
+            vec = vec / np.linalg.norm(vec)
+            hit = mujoco.mj_ray(mj_model, data, point[p] + 1e-4 * normal[p], vec, groups, 1, -1, gid)
+            if 0 <= hit < dist:
+                lam = normal[p] @ vec
+                expected[p] |= lam > 0.1
+                judged[p] &= not 0 < lam <= 0.1  # too faint to darken a uint8 pixel reliably
+    return (darker == expected)[judged].mean(), int(expected.sum())
+
+
+def test_shadows_match_mujoco_ray_casts(peg_env):
+    m = peg_env.mj_model
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(3)
+    lo, hi = m.jnt_range[:, 0], m.jnt_range[:, 1]
+    for _ in range(3):
+        d.qpos[:] = rng.uniform(lo, hi)
+        d.mocap_pos[0, :2] = rng.uniform(-0.08, 0.08, 2)
+        mujoco.mj_forward(m, d)
+        agree, n_shadowed = _shadow_agreement(m, d, peg_env.camera)
+        assert agree >= 0.99 and n_shadowed > 100, (agree, n_shadowed)
+
+
+def test_point_light_shadows_match_mujoco_ray_casts():
+    xml = ALL_GEOMS_XML.replace("<worldbody>", '<worldbody><light pos="0.3 0.2 1.0" dir="0 0 -1"/>', 1)
+    m = mujoco.MjModel.from_xml_string(xml)
+    assert m.nlight == 2 and R.LIGHT_DIRECTIONAL in m.light_type and not m.light_type.all()
+    m.light_diffuse[:] = 0.25  # keep the lit sum below 1 so no light's loss is clipped away
+    d = mujoco.MjData(m)
+    d.qpos[:] = [0.1, 0.2]
+    mujoco.mj_forward(m, d)
+    agree, n_shadowed = _shadow_agreement(m, d, "eye")
+    assert agree >= 0.99 and n_shadowed > 50, (agree, n_shadowed)
