@@ -58,12 +58,53 @@ def camera_rays(model, data, camera, height: int, width: int):
     cid = camera_id(model, camera)
     pos, mat = data.cam_xpos[cid], data.cam_xmat[cid].reshape(3, 3)
     tan_half = jnp.tan(jnp.deg2rad(model.cam_fovy[cid]) / 2)
+    dirs = _local_dirs(tan_half, height, width, jnp) @ mat.T
+    return pos, dirs / jnp.linalg.norm(dirs, axis=-1, keepdims=True)
+
+
+def _local_dirs(tan_half, height: int, width: int, xp):
+    """Pixel-centre ray directions in the camera frame [H*W, 3] (unnormalised), row 0 at the top."""
     ys = (1.0 - 2.0 * (np.arange(height) + 0.5) / height) * tan_half
     xs = (2.0 * (np.arange(width) + 0.5) / width - 1.0) * tan_half * (width / height)
-    gx, gy = jnp.meshgrid(xs, ys)  # [H, W] each, row 0 = top
-    local = jnp.stack([gx, gy, -jnp.ones_like(gx)], -1).reshape(-1, 3)
-    dirs = local @ mat.T
-    return pos, dirs / jnp.linalg.norm(dirs, axis=-1, keepdims=True)
+    gx, gy = xp.meshgrid(xs, ys)  # [H, W] each, row 0 = top
+    return xp.stack([gx, gy, -xp.ones_like(gx)], -1).reshape(-1, 3)
+
+
+def _unseen_static_geoms(model, camera, height: int, width: int, geoms: np.ndarray) -> np.ndarray:
+    """The world body's non-plane geoms that no pixel ray of a world-fixed camera meets
+    (ray against the geom's bounding box, float64, inflated by 1 mm), decided at trace
+    time: they can never be hit, so the primary cast skips them (the same image for less
+    work).  Empty when the camera moves or the model's arrays are traced."""
+    cid = camera_id(model, camera)
+    if int(np.asarray(model.cam_bodyid)[cid]) != 0 or int(np.asarray(model.cam_mode)[cid]) != 0:
+        return geoms[:0]
+    try:
+        pos, quat = np.asarray(model.cam_pos[cid], np.float64), np.asarray(model.cam_quat[cid], np.float64)
+        fovy = float(np.asarray(model.cam_fovy)[cid])
+        gpos, gquat = np.asarray(model.geom_pos, np.float64), np.asarray(model.geom_quat, np.float64)
+        aabb = np.asarray(model.geom_aabb, np.float64)
+    except jax.errors.TracerArrayConversionError:
+        return geoms[:0]
+    mat = np.zeros(9)
+    mujoco.mju_quat2Mat(mat, quat)
+    tan_half = np.tan(np.deg2rad(fovy) / 2)
+    dirs = _local_dirs(tan_half, height, width, np) @ mat.reshape(3, 3).T
+    static = geoms[(np.asarray(model.geom_bodyid)[geoms] == 0) & (np.asarray(model.geom_type)[geoms] != PLANE)]
+    unseen = []
+    for g in static:
+        rot = np.zeros(9)
+        mujoco.mju_quat2Mat(rot, gquat[g])
+        rot = rot.reshape(3, 3)
+        o = rot.T @ (pos - gpos[g]) - aabb[g, :3]
+        d = dirs @ rot  # rows: R^T dir
+        half = aabb[g, 3:] + 1e-3
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ta, tb = (-half - o) / d, (half - o) / d
+        t_near = np.nanmax(np.minimum(ta, tb), -1)
+        t_far = np.nanmin(np.maximum(ta, tb), -1)
+        if not np.any((t_far >= t_near) & (t_far > 0)):
+            unseen.append(g)
+    return np.asarray(unseen, geoms.dtype)
 
 
 def _visible_geoms(model, groups: Sequence[int]) -> np.ndarray:
@@ -216,6 +257,7 @@ def cast(model, data, camera, height: int, width: int, groups: Sequence[int] = D
     """Cast the camera's rays: (depth [P], geom id [P] or -1, world normal [P, 3], ray dirs)."""
     origin, dirs = camera_rays(model, data, camera, height, width)
     visible = _visible_geoms(model, groups)
+    visible = np.setdiff1d(visible, _unseen_static_geoms(model, camera, height, width, visible))
     gtype = np.asarray(model.geom_type)
     n_pix = dirs.shape[0]
     if visible.size == 0:

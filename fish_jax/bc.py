@@ -111,13 +111,6 @@ def remaining_motion(actions):
     return jnp.flip(jnp.cumsum(jnp.flip(actions, -2), -2), -2)
 
 
-def past_motion(actions):
-    """Sum of the actions before each frame, [..., T, A] -> [..., T+1, A] (0 at the first frame):
-    with delta-position actions, where the end effector was commanded to, relative to home."""
-    zero = jnp.zeros_like(actions[..., :1, :])
-    return jnp.concatenate([zero, jnp.cumsum(actions, -2)], -2)
-
-
 def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e-4, pad: int = 4,
               remaining=None, aux_weight: float = 0.0, pairs=None, pair_motion=None,
               motion_weight: float = 0.0):

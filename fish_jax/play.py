@@ -13,7 +13,12 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from fish_jax.bc import past_motion
+
+def past_motion(actions):
+    """Sum of the actions before each frame, [..., T, A] -> [..., T+1, A] (0 at the first frame):
+    with delta-position actions, where the end effector was commanded to, relative to home."""
+    zero = jnp.zeros_like(actions[..., :1, :])
+    return jnp.concatenate([zero, jnp.cumsum(actions, -2)], -2)
 
 
 def play_actions(rng, demo_actions, guide_mask, drift: float = 0.15, noise_std: float = 0.1,

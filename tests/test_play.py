@@ -4,8 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fish_jax.bc import BCPolicy, bc_loss, past_motion, pretrain_bc
-from fish_jax.play import collect_play, play_actions
+from fish_jax.bc import BCPolicy, bc_loss, pretrain_bc
+from fish_jax.play import collect_play, past_motion, play_actions
 from fish_jax.train import ConfigError, Demos, EnvFns, TrainConfig, make_train
 
 T, A, H = 6, 2, 16

@@ -152,3 +152,28 @@ def test_point_light_shadows_match_mujoco_ray_casts():
     mujoco.mj_forward(m, d)
     agree, n_shadowed = _shadow_agreement(m, d, "eye")
     assert agree >= 0.99 and n_shadowed > 50, (agree, n_shadowed)
+
+
+def test_static_geoms_out_of_view_are_skipped_and_the_image_is_unchanged(peg_env, monkeypatch):
+    m, mm = peg_env.mj_model, peg_env.mjx_model
+    visible = R._visible_geoms(mm, R.DEFAULT_GROUPS)
+    skipped = R._unseen_static_geoms(mm, peg_env.camera_id, 84, 84, visible)
+    names = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g)) for g in skipped}
+    assert names == {"rail_left", "rail_right"}  # high above the table, outside the front view
+    d = mujoco.MjData(m)
+    rng = np.random.default_rng(4)
+    batch = []
+    for _ in range(4):
+        d.qpos[:] = rng.uniform(m.jnt_range[:, 0], m.jnt_range[:, 1])
+        d.mocap_pos[0, :2] = rng.uniform(-0.08, 0.08, 2)
+        mujoco.mj_forward(m, d)
+        batch.append(mjx.put_data(m, d))
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *batch)
+    draw = lambda: np.asarray(jax.jit(jax.vmap(lambda x: R.render(mm, x, peg_env.camera_id, 84, 84)))(batch))
+    culled = draw()
+    monkeypatch.setattr(R, "_unseen_static_geoms", lambda model, cam, h, w, geoms: geoms[:0])
+    np.testing.assert_array_equal(culled, draw())
+    # A camera that moves (the all-geom scene's body camera) skips nothing.
+    scene = mjx.put_model(mujoco.MjModel.from_xml_string(ALL_GEOMS_XML))
+    monkeypatch.undo()
+    assert R._unseen_static_geoms(scene, "eye", 32, 32, R._visible_geoms(scene, R.DEFAULT_GROUPS)).size == 0
