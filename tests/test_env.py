@@ -125,9 +125,9 @@ def test_purity_and_vmap_equivalence(peg_env):
 
 def test_frame_stack():
     env = envs.make("peg_in_cup", frame_stack=3, image_size=32)
-    s0 = env.reset(jax.random.PRNGKey(0), env.eval_placements[0])
+    s0 = jax.jit(env.reset)(jax.random.PRNGKey(0), env.eval_placements[0])
     assert s0.obs.shape == (32, 32, 9) and s0.obs.dtype == jnp.uint8
-    s1 = env.step(s0, jnp.array([1.0, 0.0, 0.0]))
+    s1 = jax.jit(env.step)(s0, jnp.array([1.0, 0.0, 0.0]))
     np.testing.assert_array_equal(np.asarray(s1.obs[..., :6]), np.asarray(s0.obs[..., 3:]))
 
 

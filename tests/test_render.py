@@ -66,10 +66,18 @@ def test_peg_in_cup_camera(peg_env):
     assert scores.min() >= 0.97, scores
 
 
+def _c_forward(m, qpos):
+    """mjx.Data after MuJoCo C's forward pass (fast; eager mjx.forward takes a minute)."""
+    d = mujoco.MjData(m)
+    d.qpos[:] = qpos
+    mujoco.mj_forward(m, d)
+    return mjx.put_data(m, d)
+
+
 def test_hidden_group_and_background():
     m = mujoco.MjModel.from_xml_string(ALL_GEOMS_XML)
     mm = mjx.put_model(m)
-    d = mjx.forward(mm, mjx.make_data(mm))
+    d = _c_forward(m, np.zeros(m.nq))
     seg = np.asarray(R.segmentation(mm, d, "eye", 32, 32))
     hidden = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "hidden")
     assert hidden not in seg
@@ -80,13 +88,12 @@ def test_hidden_group_and_background():
 def test_render_jit_vmap_and_rows():
     m = mujoco.MjModel.from_xml_string(ALL_GEOMS_XML)
     mm = mjx.put_model(m)
-    d0 = mjx.make_data(mm)
-    qs = jnp.array([[0.0, 0.0], [0.1, 0.2], [-0.1, -0.3]])
-    batch = jax.vmap(lambda q: mjx.forward(mm, d0.replace(qpos=q)))(qs)
+    qs = np.array([[0.0, 0.0], [0.1, 0.2], [-0.1, -0.3]])
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *[_c_forward(m, q) for q in qs])
     f = jax.jit(jax.vmap(lambda d: R.render(mm, d, "eye", 40, 48)))
     imgs = np.asarray(f(batch))
     assert imgs.shape == (3, 40, 48, 3) and imgs.dtype == np.uint8
-    single = np.asarray(R.render(mm, mjx.forward(mm, d0.replace(qpos=qs[1])), "eye", 40, 48))
+    single = np.asarray(R.render(mm, _c_forward(m, qs[1]), "eye", 40, 48))
     assert np.abs(imgs[1].astype(int) - single.astype(int)).max() <= 1
     # The floor is below the horizon: the bottom row is floor-coloured, the top row background.
     assert imgs[0, -1].mean() > 50 and imgs[0, 0].max() == 0
