@@ -48,12 +48,17 @@ def state_observation(env: Env, demos) -> tuple[EnvFns, Demos]:
     return fns, Demos(pixels=jnp.asarray(demo_state_features(env, demos)), actions=jnp.asarray(demos.actions))
 
 
+def demos_cache_path(env: Env, cache_dir: str = DEFAULT_CACHE) -> str:
+    """Where `get_demos` caches the scripted demos, keyed by the task's full definition."""
+    scene = hashlib.sha1(repr((env.task, env.image_size, env.frame_stack, env.shadows)).encode()).hexdigest()[:10]
+    return os.path.join(cache_dir, env.name, f"demos_{env.image_size}px_fs{env.frame_stack}_{scene}.npz")
+
+
 def get_demos(env: Env, path: str | None = None, cache_dir: str = DEFAULT_CACHE):
-    """Demos from `path` (validated) or the cache, keyed by the task's full definition (made on first use)."""
+    """Demos from `path` (validated) or the cache (made on first use)."""
     if path is not None:
         return load_demos(path, env)
-    scene = hashlib.sha1(repr((env.task, env.image_size, env.frame_stack, env.shadows)).encode()).hexdigest()[:10]
-    cached = os.path.join(cache_dir, env.name, f"demos_{env.image_size}px_fs{env.frame_stack}_{scene}.npz")
+    cached = demos_cache_path(env, cache_dir)
     if os.path.exists(cached):
         return load_demos(cached, env)
     demos = collect_demos(env)

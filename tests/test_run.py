@@ -14,8 +14,12 @@ TINY = ["--seeds", "2", "--frames", "80", "--parallel-envs", "2", "--bc-steps", 
 
 
 @pytest.fixture(scope="module")
-def cache(tmp_path_factory):
-    return str(tmp_path_factory.mktemp("cache"))
+def cache(tmp_path_factory, peg_env, peg_demos):
+    """The CLI's cache dir, holding the session's demos (the same scripted rollouts)."""
+    from envs.demos import save_demos
+    path = str(tmp_path_factory.mktemp("cache"))
+    save_demos(common.demos_cache_path(peg_env, path), peg_demos)
+    return path
 
 
 @pytest.fixture(scope="module")
