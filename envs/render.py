@@ -4,8 +4,8 @@ One primary ray per pixel through the pixel centre, analytic intersection with e
 visible geom (plane, box, sphere, capsule, ellipsoid, cylinder), nearest hit wins.
 Shading is Lambertian: MuJoCo's default headlight (ambient 0.1, diffuse 0.4, along the
 view direction) plus the model's lights (directional, or spot/point treated as a point
-source at `light_pos`) with hard shadows from every visible geom for the lights that
-cast them, no textures.
+source at `light_pos`), no textures; on request (`shadows=True`) hard shadows from every
+visible geom for the lights that cast them.
 
 Geom types and groups are read from the model as static NumPy arrays, so the per-type
 intersection code is chosen at trace time; everything else is traced, which makes
@@ -303,7 +303,7 @@ def _shadowed(model, data, groups, point, normal, to_light, dist) -> jax.Array:
 
 def render(model, data, camera, height: int, width: int,
            groups: Sequence[int] = DEFAULT_GROUPS, background=(0.0, 0.0, 0.0),
-           shadows: bool = True) -> jax.Array:
+           shadows: bool = False) -> jax.Array:
     """Shaded RGB image (uint8[H, W, 3]) from the named or numbered camera.  With
     `shadows`, the model's lights that cast shadows (MuJoCo's default) light only the
     surface points no visible geom hides from them, as MuJoCo's renderer does."""
@@ -319,11 +319,12 @@ def render(model, data, camera, height: int, width: int,
         directional = jnp.asarray(model.light_type) == LIGHT_DIRECTIONAL  # [L]
         to_light = jnp.where(directional[None, :, None], -model.light_dir[None],
                              model.light_pos[None] - point[:, None])  # [P, L, 3]
-        dist = jnp.where(directional[None], _INF / 2, jnp.linalg.norm(to_light, axis=-1))  # [P, L]
-        to_light = to_light / (jnp.linalg.norm(to_light, axis=-1, keepdims=True) + 1e-12)
-        lam = jnp.clip(jnp.einsum("pi,pli->pl", normal, to_light), 0, 1)
+        length = jnp.linalg.norm(to_light, axis=-1, keepdims=True)  # [P, L, 1]
+        unit = to_light / (length + 1e-12)
+        lam = jnp.clip(jnp.einsum("pi,pli->pl", normal, unit), 0, 1)
         if shadows:
-            lam = lam * (1.0 - _shadowed(model, data, groups, point, normal, to_light, dist))
+            dist = jnp.where(directional[None], _INF / 2, length[..., 0])  # [P, L]
+            lam = lam * (1.0 - _shadowed(model, data, groups, point, normal, unit, dist))
         active = jnp.asarray(model.light_active, jnp.float32)[None, :, None]
         light = light + jnp.sum(active * (model.light_ambient[None] + lam[..., None] * model.light_diffuse[None]), 1)
     rgb = model.geom_rgba[jnp.maximum(geom, 0), :3] * jnp.clip(light, 0, 1)

@@ -112,8 +112,8 @@ def _shadow_agreement(mj_model, data, camera, size=64):
     """Pixels the shadows darken (render with against without) vs MuJoCo's own ray
     caster (`mj_ray`) from each visible surface point towards each light."""
     mm, dx = mjx.put_model(mj_model), mjx.put_data(mj_model, data)
-    shaded = np.asarray(R.render(mm, dx, camera, size, size)).astype(int)
-    lit = np.asarray(R.render(mm, dx, camera, size, size, shadows=False)).astype(int)
+    shaded = np.asarray(R.render(mm, dx, camera, size, size, shadows=True)).astype(int)
+    lit = np.asarray(R.render(mm, dx, camera, size, size)).astype(int)
     darker = (np.abs(lit - shaded).max(-1) > 0).reshape(-1)
     depth, geom, normal, dirs = (np.asarray(x, np.float64) for x in R.cast(mm, dx, camera, size, size))
     normal = np.where((normal * dirs).sum(-1, keepdims=True) > 0, -normal, normal)
