@@ -67,7 +67,7 @@ def test_peg_in_cup_camera(peg_env):
 
 
 def _c_forward(m, qpos):
-    """mjx.Data after MuJoCo C's forward pass (fast; eager mjx.forward takes a minute)."""
+    """mjx.Data after MuJoCo C's forward pass (eager mjx.forward is far slower)."""
     d = mujoco.MjData(m)
     d.qpos[:] = qpos
     mujoco.mj_forward(m, d)
