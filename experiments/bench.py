@@ -38,7 +38,8 @@ def _per(t: dict, n: int, unit: float = 1e3) -> dict:
     return {k: (v / n * unit if k != "reps" else v) for k, v in t.items()}
 
 
-def _random_peg_datas(env, n, seed=0):
+def random_peg_datas(env, n, seed=0):
+    """`n` MuJoCo C states of peg-in-cup: joints uniform in their ranges, the cup within 8 cm."""
     import mujoco
     rng = np.random.default_rng(seed)
     m = env.mj_model
@@ -68,7 +69,7 @@ def bench_render(quick: bool) -> dict:
     env = envs.make("peg_in_cup")
     size, reps = 84, (3 if quick else 10)
     batches = (1, 16) if quick else (1, 16, 64, 256)
-    datas = _random_peg_datas(env, max(batches))
+    datas = random_peg_datas(env, max(batches))
     res = {"scene": "peg_in_cup", "camera": env.camera, "size": size, "jax_ms_per_frame": {}}
     ren, err = _mujoco_renderer(env.mj_model, size)
     if ren is not None:

@@ -9,6 +9,7 @@ import pytest
 from mujoco import mjx
 
 from envs import render as R
+from experiments.bench import random_peg_datas
 from tests.scenes import ALL_GEOMS_XML
 
 
@@ -137,15 +138,8 @@ def _shadow_agreement(mj_model, data, camera, size=64):
 
 
 def test_shadows_match_mujoco_ray_casts(peg_env):
-    m = peg_env.mj_model
-    d = mujoco.MjData(m)
-    rng = np.random.default_rng(3)
-    lo, hi = m.jnt_range[:, 0], m.jnt_range[:, 1]
-    for _ in range(3):
-        d.qpos[:] = rng.uniform(lo, hi)
-        d.mocap_pos[0, :2] = rng.uniform(-0.08, 0.08, 2)
-        mujoco.mj_forward(m, d)
-        agree, n_shadowed = _shadow_agreement(m, d, peg_env.camera)
+    for d in random_peg_datas(peg_env, 3, seed=3):
+        agree, n_shadowed = _shadow_agreement(peg_env.mj_model, d, peg_env.camera)
         assert agree >= 0.99 and n_shadowed > 100, (agree, n_shadowed)
 
 
@@ -167,15 +161,8 @@ def test_static_geoms_out_of_view_are_skipped_and_the_image_is_unchanged(peg_env
     skipped = R._unseen_static_geoms(mm, peg_env.camera_id, 84, 84, visible)
     names = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g)) for g in skipped}
     assert names == {"rail_left", "rail_right"}  # high above the table, outside the front view
-    d = mujoco.MjData(m)
-    rng = np.random.default_rng(4)
-    batch = []
-    for _ in range(4):
-        d.qpos[:] = rng.uniform(m.jnt_range[:, 0], m.jnt_range[:, 1])
-        d.mocap_pos[0, :2] = rng.uniform(-0.08, 0.08, 2)
-        mujoco.mj_forward(m, d)
-        batch.append(mjx.put_data(m, d))
-    batch = jax.tree.map(lambda *x: jnp.stack(x), *batch)
+    states = [mjx.put_data(m, d) for d in random_peg_datas(peg_env, 4, seed=4)]
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
     draw = lambda: np.asarray(jax.jit(jax.vmap(lambda x: R.render(mm, x, peg_env.camera_id, 84, 84)))(batch))
     culled = draw()
     monkeypatch.setattr(R, "_unseen_static_geoms", lambda model, cam, h, w, geoms: geoms[:0])
