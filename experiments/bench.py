@@ -200,7 +200,7 @@ def bench_seeds(quick: bool) -> dict:
     frames = env.episode_length * p_envs * 2
     encoder = pipeline.bc_recipe(env.name)["encoder"]
     dcfg = pipeline.ddpg_defaults(env.name)
-    cfg = TrainConfig(frames=frames, parallel_envs=p_envs, seed_frames=env.episode_length * p_envs, bc_steps=1,
+    cfg = TrainConfig(frames=frames, parallel_envs=p_envs, seed_frames=env.episode_length * p_envs, bc_steps=0,
                       bc_batch=8, eval_every=2, encoder=encoder, **pipeline.agent_recipe(env.name, encoder),
                       ddpg=dcfg.replace(hidden=64 if quick else dcfg.hidden, batch_size=64 if quick else 256))
     program = make_train(common.env_fns(env), common.as_train_demos(demos), cfg)
@@ -248,7 +248,7 @@ def bench_round(quick: bool) -> dict:
     demos = common.get_demos(env)
     fns = common.env_fns(env)
     dcfg = ddpg.DDPGConfig(hidden=256 if quick else 1024, batch_size=64 if quick else 256)
-    cfg = TrainConfig(bc_steps=1, bc_batch=8, parallel_envs=4 if quick else 10, ddpg=dcfg).for_env(fns)
+    cfg = TrainConfig(bc_steps=0, bc_batch=8, parallel_envs=4 if quick else 10, ddpg=dcfg).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
     P, T, A, D = cfg.parallel_envs, env.episode_length, env.action_size, cfg.feature_dim
     n_upd = cfg.episode_frames // cfg.frames_per_update
@@ -258,10 +258,12 @@ def bench_round(quick: bool) -> dict:
     placements = env.sample_placements(jax.random.PRNGKey(2), P)
     res = {"parallel_envs": P, "episode_length": T, "updates_per_round": n_upd, "ms": {}}
 
-    rollout = jax.jit(lambda c, a: program.evaluate(c, a, placements)["success"])
-    jax.block_until_ready(rollout(ctx, carry.agent.actor))
+    # One compiled program for the round's rollout and the evaluation: the eval set is cut
+    # or tiled to P placements (P = 10, the eval set's size, at the default sizes).
+    rollout = jax.jit(lambda c, a, p: program.evaluate(c, a, p)["success"])
+    jax.block_until_ready(rollout(ctx, carry.agent.actor, placements))
     res["ms"]["rollout (physics + render + encode + base + actor)"] = _per(
-        timed(lambda: jax.block_until_ready(rollout(ctx, carry.agent.actor)), reps), 1)
+        timed(lambda: jax.block_until_ready(rollout(ctx, carry.agent.actor, placements)), reps), 1)
     frames = jnp.zeros((P * (T + 1), env.image_size, env.image_size, 3), jnp.uint8)
     model = BCPolicy(action_dim=A, feature_dim=D)
     enc = jax.jit(lambda f: model.apply(bc, f, method=BCPolicy.encode))
@@ -288,10 +290,9 @@ def bench_round(quick: bool) -> dict:
     jax.block_until_ready(upd(carry.agent, jax.random.PRNGKey(4)))
     res["ms"][f"{n_upd} DDPG updates (batch {dcfg.batch_size}, width {dcfg.hidden})"] = _per(
         timed(lambda: jax.block_until_ready(upd(carry.agent, jax.random.PRNGKey(4))), reps), 1)
-    ev = jax.jit(lambda c, a: program.evaluate(c, a, jnp.asarray(env.eval_placements))["success"])
-    jax.block_until_ready(ev(ctx, carry.agent.actor))
-    res["ms"][f"evaluation ({len(env.eval_placements)} placements)"] = _per(
-        timed(lambda: jax.block_until_ready(ev(ctx, carry.agent.actor)), reps), 1)
+    eval_p = jnp.resize(jnp.asarray(env.eval_placements), (P, env.eval_placements.shape[1]))
+    res["ms"][f"evaluation ({P} of the eval placements)"] = _per(
+        timed(lambda: jax.block_until_ready(rollout(ctx, carry.agent.actor, eval_p)), reps), 1)
     return res
 
 

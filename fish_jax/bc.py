@@ -148,6 +148,8 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
     rem = remaining_motion(actions).reshape(n * t, a)
     k_init, k_loop = jax.random.split(rng)
     state = bc_init(k_init, model, obs.shape[1:], lr)
+    if steps == 0:  # the initial (untrained) parameters, without building the update
+        return state.params, jnp.zeros((0,))
 
     def body(s, key):
         k1, k2 = jax.random.split(key)

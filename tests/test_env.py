@@ -12,6 +12,12 @@ OFFSET_SCALE = 0.2  # the residual's reach used by FISH (NOTES.md)
 
 
 @pytest.fixture(scope="module")
+def jitted(peg_env):
+    """peg_env's reset and step, compiled once for the module."""
+    return jax.jit(peg_env.reset), jax.jit(peg_env.step)
+
+
+@pytest.fixture(scope="module")
 def expert_roll(peg_env):
     return jax.jit(jax.vmap(lambda p: peg_env.rollout(peg_env.expert_action, p)))
 
@@ -106,11 +112,10 @@ def test_random_bound_actions_stay_finite_and_in_scene(peg_env):
     assert bool((obs_mean > 10).all())
 
 
-def test_purity_and_vmap_equivalence(peg_env):
+def test_purity_and_vmap_equivalence(peg_env, jitted):
     p = jnp.asarray(peg_env.eval_placements[:4])
     key = jax.random.PRNGKey(0)
-    step = jax.jit(peg_env.step)
-    reset = jax.jit(peg_env.reset)
+    reset, step = jitted
     a = jnp.array([0.5, -0.3, -0.8])
     s1 = step(reset(key, p[0]), a)
     s2 = step(reset(key, p[0]), a)
@@ -131,12 +136,13 @@ def test_frame_stack():
     np.testing.assert_array_equal(np.asarray(s1.obs[..., :6]), np.asarray(s0.obs[..., 3:]))
 
 
-def test_render_false_keeps_physics_and_blanks_pixels(peg_env):
+def test_render_false_keeps_physics_and_blanks_pixels(peg_env, jitted):
     blind = envs.make("peg_in_cup", render=False)
+    reset, step = jitted
     a = jnp.array([0.5, -0.3, -0.2])
     p = peg_env.eval_placements[2]
-    s, b = peg_env.reset(jax.random.PRNGKey(0), p), blind.reset(jax.random.PRNGKey(0), p)
-    s, b = peg_env.step(s, a), blind.step(b, a)
+    s, b = reset(jax.random.PRNGKey(0), p), jax.jit(blind.reset)(jax.random.PRNGKey(0), p)
+    s, b = step(s, a), jax.jit(blind.step)(b, a)
     np.testing.assert_array_equal(np.asarray(b.data.qpos), np.asarray(s.data.qpos))
     np.testing.assert_array_equal(np.asarray(blind.state_features(b)), np.asarray(peg_env.state_features(s)))
     assert b.obs.shape == s.obs.shape and not np.asarray(b.obs).any() and np.asarray(s.obs).any()
