@@ -236,25 +236,31 @@ def bench_seeds(quick: bool) -> dict:
 
 
 def bench_round(quick: bool) -> dict:
-    """Where one online round's time goes (one seed, default sizes): each piece jitted apart."""
+    """Where one online round's time goes (one seed, the CLI's recipe and sizes): each piece jitted apart."""
     import envs
-    from experiments import common
+    from experiments import common, pipeline
     from fish_jax import ddpg
     from fish_jax.bc import BCPolicy
     from fish_jax.ot import ot_rewards
     from fish_jax.replay import replay_add, replay_init, replay_sample
-    from fish_jax.train import TrainConfig, make_train
+    from fish_jax.train import TrainConfig, make_ot_view, make_train, scale_action_tiles
     env = envs.make("peg_in_cup")
     demos = common.get_demos(env)
     fns = common.env_fns(env)
-    dcfg = ddpg.DDPGConfig(hidden=256 if quick else 1024, batch_size=64 if quick else 256)
-    cfg = TrainConfig(bc_steps=0, bc_batch=8, parallel_envs=4 if quick else 10, ddpg=dcfg).for_env(fns)
+    dcfg = pipeline.ddpg_defaults(env.name)
+    dcfg = dcfg.replace(hidden=64 if quick else dcfg.hidden, batch_size=64 if quick else dcfg.batch_size)
+    encoder = pipeline.bc_recipe(env.name)["encoder"]
+    cfg = TrainConfig(bc_steps=0, bc_batch=8, parallel_envs=4 if quick else 10, encoder=encoder,
+                      **pipeline.ot_recipe(env.name, encoder), **pipeline.agent_recipe(env.name, encoder),
+                      ddpg=dcfg).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
-    P, T, A, D = cfg.parallel_envs, env.episode_length, env.action_size, cfg.feature_dim
+    P, T, A = cfg.parallel_envs, env.episode_length, env.action_size
     n_upd = cfg.episode_frames // cfg.frames_per_update
     reps = 2 if quick else 5
     bc = jax.jit(program.pretrain)(jax.random.PRNGKey(0))[0]
     carry, ctx = jax.jit(program.init)(jax.random.PRNGKey(1), bc)
+    D = ctx["demo_feats"].shape[-1]
+    dcfg = scale_action_tiles(dcfg, D)  # as make_train does
     placements = env.sample_placements(jax.random.PRNGKey(2), P)
     res = {"parallel_envs": P, "episode_length": T, "updates_per_round": n_upd, "ms": {}}
 
@@ -265,13 +271,14 @@ def bench_round(quick: bool) -> dict:
     res["ms"]["rollout (physics + render + encode + base + actor)"] = _per(
         timed(lambda: jax.block_until_ready(rollout(ctx, carry.agent.actor, placements)), reps), 1)
     frames = jnp.zeros((P * (T + 1), env.image_size, env.image_size, 3), jnp.uint8)
-    model = BCPolicy(action_dim=A, feature_dim=D)
+    model = BCPolicy(action_dim=A, feature_dim=cfg.feature_dim, encoder_head=cfg.encoder)
     enc = jax.jit(lambda f: model.apply(bc, f, method=BCPolicy.encode))
     jax.block_until_ready(enc(frames))
     res["ms"]["encode P x (T+1) frames (inside the rollout)"] = _per(
         timed(lambda: jax.block_until_ready(enc(frames)), reps), 1)
     feats = jax.random.normal(jax.random.PRNGKey(3), (P, T + 1, D))
-    ot = jax.jit(jax.vmap(lambda z: ot_rewards(z, ctx["demo_feats"])[0]))
+    view = make_ot_view(ctx["demo_feats"], cfg.ot_features, cfg.ot_dims)  # as the training round does
+    ot = jax.jit(jax.vmap(lambda z: ot_rewards(view(z), view(ctx["demo_feats"]), cost=cfg.ot_cost)[0]))
     jax.block_until_ready(ot(feats))
     res["ms"]["OT rewards, P episodes"] = _per(timed(lambda: jax.block_until_ready(ot(feats)), reps), 1)
     buf = replay_add(replay_init(P, T, D, A), feats, jnp.zeros((P, T + 1, A)), jnp.zeros((P, T, A)),

@@ -53,6 +53,16 @@ def make_ot_view(demo_feats, ot_features: str = "z", ot_dims=None) -> Callable:
     return lambda z: z
 
 
+def scale_action_tiles(ddpg_config: ddpg.DDPGConfig, agent_dim: int) -> ddpg.DDPGConfig:
+    """The DDPG config with a_b's and a_r's tile counts scaled by agent_dim / 512.
+
+    The paper tiles the actions so they are not drowned by 512-d features; this keeps
+    that ratio for other widths (8-d state features under tile 100 drown the features)."""
+    width = agent_dim / PAPER_FEATURE_DIM
+    return ddpg_config.replace(actor_tile=max(1, round(ddpg_config.actor_tile * width)),
+                               critic_tile=max(1, round(ddpg_config.critic_tile * width)))
+
+
 class ConfigError(ValueError):
     """A TrainConfig that `make_train` cannot build a program from."""
 
@@ -231,12 +241,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     state_dim = int(jax.eval_shape(env_fns.state_features, jax.eval_shape(
         env_fns.reset, jax.random.PRNGKey(0), jnp.asarray(env_fns.eval_placements)[0])).shape[-1]) if privileged else 0
     agent_dim = state_dim if "agent" in privileged else config.feature_dim
-    # The paper tiles a_b (and a_r) so the actions are not drowned by 512-d features; keep
-    # that ratio for other widths (8-d state features under tile 100 drown the features).
-    width = agent_dim / PAPER_FEATURE_DIM
-    config = config.for_env(env_fns).replace(ddpg=config.ddpg.replace(
-        actor_tile=max(1, round(config.ddpg.actor_tile * width)),
-        critic_tile=max(1, round(config.ddpg.critic_tile * width))))
+    config = config.for_env(env_fns).replace(ddpg=scale_action_tiles(config.ddpg, agent_dim))
     T, A, P = int(env_fns.episode_length), int(env_fns.action_size), config.parallel_envs
     mask = jnp.asarray(env_fns.guide_mask, jnp.float32)
     eval_placements = jnp.asarray(env_fns.eval_placements, jnp.float32)
