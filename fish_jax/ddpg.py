@@ -107,8 +107,13 @@ def agent_init(rng, config: DDPGConfig, feat_dim: int, action_dim: int) -> Agent
     return AgentState(pa, pc, pc, opt_a.init(pa), opt_c.init(pc), jnp.zeros((), jnp.int32))
 
 
+def clipped_noise(eps, std, clip):
+    """Unit-variance noise eps scaled by std and clipped to [-clip, clip]."""
+    return jnp.clip(std * eps, -clip, clip)
+
+
 def explore_noise(rng, shape, std, clip):
-    return jnp.clip(std * jax.random.normal(rng, shape), -clip, clip)
+    return clipped_noise(jax.random.normal(rng, shape), std, clip)
 
 
 def correlated_noise(rng, prev_eps, rho):
@@ -128,7 +133,7 @@ def act(config: DDPGConfig, actor_params, z, a_b, mask, rng=None, std=None, eps=
         s = config.std if std is None else std
         if eps is None:
             eps = jax.random.normal(rng, a_r.shape)
-        a_r = jnp.clip(a_r + jnp.clip(s * eps, -config.std_clip, config.std_clip), -1.0, 1.0)
+        a_r = jnp.clip(a_r + clipped_noise(eps, s, config.std_clip), -1.0, 1.0)
     a_r = a_r * mask
     return a_r, jnp.clip(a_b + config.offset_scale * a_r, -1.0, 1.0)
 
