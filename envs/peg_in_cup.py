@@ -28,6 +28,7 @@ RIM_HEIGHT = 0.071
 RING_RADIUS = 0.022  # wall capsule centres
 WALL_RADIUS = 0.004
 INNER_RADIUS = RING_RADIUS - WALL_RADIUS
+PEG_RADIUS = 0.008
 APPROACH_HEIGHT = 0.105  # tip height while moving over the cup
 INSERT_HEIGHT = 0.02
 N_WALL = 10
@@ -85,7 +86,7 @@ XML = f"""
           <geom name="palm" type="box" size="0.035 0.02 0.012" pos="0 0 -0.01" rgba="0.25 0.25 0.25 1" mass="0.1"/>
           <geom name="finger_l" type="box" size="0.006 0.012 0.03" pos="-0.018 0 -0.045" rgba="0.2 0.2 0.2 1" mass="0.02"/>
           <geom name="finger_r" type="box" size="0.006 0.012 0.03" pos="0.018 0 -0.045" rgba="0.2 0.2 0.2 1" mass="0.02"/>
-          <geom name="peg" type="capsule" size="0.008 0.042" pos="0 0 -0.06" rgba="0.9 0.15 0.15 1"
+          <geom name="peg" type="capsule" size="{PEG_RADIUS} 0.042" pos="0 0 -0.06" rgba="0.9 0.15 0.15 1"
                 contype="1" conaffinity="1" mass="0.05"/>
           <site name="tip" pos="0 0 -{TIP_BELOW_GRIPPER}"/>
         </body>

@@ -11,7 +11,9 @@ the seed's cached BC encoder (trained if missing) and fits ridge readouts from z
 (cup - tip) xy, the tip's xy and the cup's xy, separately for the approach (steps 4-11,
 where a residual can still steer) and the insertion (steps 12-19): 120 episodes to fit,
 30 to choose the ridge weight, 50 to report RMSE, beside the RMSE of predicting the mean
-(the spread).
+(the spread), and for (cup - tip) the fraction of test frames whose readout errs by less
+than the cup's clearance (inner radius minus the peg's; a rough ceiling on the success of
+a policy that steers by it).
 With BC's remaining-motion head (`--bc-aux`), it also reports that head's own
 prediction, unfitted: the predicted remaining motion's xy times the action's step size,
 against the same (cup - tip) xy on the same 50 test episodes.
@@ -22,6 +24,11 @@ import argparse
 import os
 
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+
+
+def _clearance() -> float:
+    from envs import peg_in_cup
+    return peg_in_cup.INNER_RADIUS - peg_in_cup.PEG_RADIUS
 
 
 def _ridge_squared_errors(x_tr, y_tr, x_te, y_te, lam):
@@ -43,6 +50,7 @@ def main(argv=None):
     from fish_jax.encoder import HEADS
     from fish_jax.train import TrainConfig, make_train
 
+    CLEARANCE = _clearance()
     p = argparse.ArgumentParser(prog="python -m experiments.probe", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seed", type=int, default=0)
@@ -101,9 +109,14 @@ def main(argv=None):
             sq = _ridge_squared_errors(flat(zs[:val]), flat(rs[:val]), flat(zs[val:]), flat(rs[val:]), lam)
             test, per_axis = rmse(sq.sum(-1)), [rmse(sq[:, ax]) for ax in (0, 1)]
             spread = rmse(((rs[val:] - rs[:val].mean((0, 1))) ** 2).sum(-1))  # predict the mean
+            # A policy that steers by this readout misses the cup whenever it errs by more
+            # than the clearance, so this fraction is a rough ceiling on its success.
+            within = float(np.mean(np.sqrt(sq.sum(-1)) < CLEARANCE))
             print(f"  {target} xy, {name} (steps {steps.start}-{steps.stop - 1}): RMSE {test * 100:.2f} cm "
                   f"(x {per_axis[0] * 100:.2f}, y {per_axis[1] * 100:.2f}; "
                   f"predicting the mean: {spread * 100:.2f} cm; ridge weight {lam:g})"
+                  + ("" if target != "cup - tip" else
+                     f"; within the clearance ({CLEARANCE * 100:.1f} cm): {within:.2f} of frames")
                   + ("" if head is None or target != "cup - tip" else
                      f"; remaining-motion head {rmse(((head[val:, steps] - rs[val:]) ** 2).sum(-1)) * 100:.2f} cm"))
 
