@@ -18,17 +18,23 @@ def jitted(peg_env):
 
 
 @pytest.fixture(scope="module")
-def expert_roll(peg_env):
-    return jax.jit(jax.vmap(lambda p: peg_env.rollout(peg_env.expert_action, p)))
+def expert_runs(peg_env):
+    """The expert on the eval placements then 50 sampled ones, in one batch (one compile)."""
+    placements = jnp.concatenate([jnp.asarray(peg_env.eval_placements),
+                                  peg_env.sample_placements(jax.random.PRNGKey(7), 50)])
+    states, actions = jax.jit(jax.vmap(lambda p: peg_env.rollout(peg_env.expert_action, p)))(placements)
+    return placements, states, actions
 
 
-def _replay_policy(env, demos, oracle: bool):
-    """Nearest demo (by placement) replayed open-loop, optionally plus the oracle offset."""
+def _replay_policy(env, demos):
+    """Nearest demo (by placement) replayed open-loop, plus `oracle` (0 or 1) x the oracle offset.
+
+    The flag is an argument of the one compiled program, not two programs."""
     acts, plc = jnp.asarray(demos.actions), jnp.asarray(demos.placements)
     s = env.task.step_size
     demo_ctrl = jnp.cumsum(acts * s, axis=1) - acts * s  # servo targets before step t
 
-    def run(placement):
+    def run(placement, oracle):
         i = jnp.argmin(jnp.linalg.norm(plc - placement, axis=1))
         delta = placement - plc[i]
 
@@ -42,34 +48,30 @@ def _replay_policy(env, demos, oracle: bool):
         states, _ = env.rollout(policy, placement)
         return states.success[-1]
 
-    return jax.jit(jax.vmap(run))
+    return jax.jit(jax.vmap(run, in_axes=(0, None)))
 
 
-def test_expert_succeeds_everywhere(peg_env, expert_roll, peg_demos):
+def test_expert_succeeds_everywhere(expert_runs, peg_demos):
     assert peg_demos.success.all()
-    states, actions = expert_roll(jnp.asarray(peg_env.eval_placements))
+    _, states, actions = expert_runs
     assert bool(states.success[:, -1].all())
     assert float(jnp.abs(actions).max()) <= 1.0
-    sampled = peg_env.sample_placements(jax.random.PRNGKey(7), 50)
-    states, _ = expert_roll(sampled)
-    assert float(states.success[:, -1].mean()) == 1.0
 
 
 def test_open_loop_needs_adaptation_and_oracle_offset_fixes_it(peg_env, peg_demos):
     sampled = peg_env.sample_placements(jax.random.PRNGKey(11), 50)
     eval_p = jnp.asarray(peg_env.eval_placements)
-    open_loop = _replay_policy(peg_env, peg_demos, oracle=False)
-    oracle = _replay_policy(peg_env, peg_demos, oracle=True)
-    assert float(open_loop(eval_p).mean()) <= 0.3
-    assert float(open_loop(sampled).mean()) <= 0.3
-    assert bool(oracle(eval_p).all())
-    assert bool(oracle(sampled).all())
+    replay = _replay_policy(peg_env, peg_demos)
+    both = jnp.concatenate([eval_p, sampled])  # one batch: one compile
+    open_loop, oracle = np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
+    n = len(eval_p)
+    assert open_loop[:n].mean() <= 0.3 and open_loop[n:].mean() <= 0.3
+    assert oracle.all()
 
 
-def test_mjx_matches_mujoco_c(peg_env, expert_roll):
+def test_mjx_matches_mujoco_c(peg_env, expert_runs):
     """Replay the MJX expert's actions in MuJoCo C; tip and joint trajectories agree to 2 mm."""
-    placements = jnp.asarray(peg_env.eval_placements[:3])
-    states, actions = expert_roll(placements)
+    placements, states, actions = jax.tree.map(lambda x: x[:3], expert_runs)  # 3 eval placements
     m = peg_env.mj_model
     for k in range(len(placements)):
         d = mujoco.MjData(m)
@@ -151,7 +153,7 @@ def test_render_false_keeps_physics_and_blanks_pixels(peg_env, jitted):
         collect_demos(blind)
 
 
-def test_api_surface(peg_env):
+def test_api_surface(peg_env, jitted):
     assert envs.TASKS == ("peg_in_cup",)
     e = peg_env
     assert e.action_size == 3 and e.episode_length == 20
@@ -159,7 +161,7 @@ def test_api_surface(peg_env):
     d = np.linalg.norm(e.eval_placements[:, None] - e.demo_placements[None], axis=-1)
     assert d.min() > 0.015  # disjoint from the demo placements
     np.testing.assert_array_equal(e.guide_mask, [1, 1, 0])
-    s = e.reset(jax.random.PRNGKey(0), e.eval_placements[0])
+    s = jitted[0](jax.random.PRNGKey(0), e.eval_placements[0])
     assert s.obs.shape == (84, 84, 3) and not bool(s.success) and int(s.t) == 0
     assert float(e.dense_reward(s)) < 0
 
