@@ -31,6 +31,15 @@ def pretrained():
     return model, params, np.asarray(losses), pix, act
 
 
+def test_zero_steps_give_the_initial_parameters():
+    pix, act = synthetic()
+    model = BCPolicy(action_dim=2, feature_dim=64, hidden=128)
+    params, losses = pretrain_bc(jax.random.PRNGKey(3), model, pix, act, steps=0)
+    assert losses.shape == (0,)
+    initial = bc_init(jax.random.split(jax.random.PRNGKey(3))[0], model, pix.shape[2:]).params
+    jax.tree.map(np.testing.assert_array_equal, params, initial)
+
+
 def test_bc_pretraining_fits(pretrained):
     model, params, losses, pix, act = pretrained
     baseline = float(jnp.var(act))  # predicting the mean action
