@@ -184,25 +184,32 @@ def bench_encoder(quick: bool) -> dict:
     return be(batch=8 if quick else 64, reps=2 if quick else 10, quick=quick)
 
 
+def _cli_recipe(task: str, quick: bool) -> dict:
+    """TrainConfig fields of the CLI's recipe for `task` (encoder head, OT and agent views,
+    DDPG defaults); `quick` shrinks the networks and their batch."""
+    from experiments import pipeline
+    encoder = pipeline.bc_recipe(task)["encoder"]
+    dcfg = pipeline.ddpg_defaults(task)
+    return dict(encoder=encoder, **pipeline.ot_recipe(task, encoder), **pipeline.agent_recipe(task, encoder),
+                ddpg=dcfg.replace(hidden=64 if quick else dcfg.hidden, batch_size=64 if quick else dcfg.batch_size))
+
+
 def bench_seeds(quick: bool) -> dict:
     """The online training program for S seeds vmapped vs S runs one after another (compile apart)."""
     from concurrent.futures import ThreadPoolExecutor
 
     import envs
-    from experiments import common, pipeline
+    from experiments import common
     from fish_jax.train import TrainConfig, make_train
     env = envs.make("peg_in_cup", image_size=84)
     demos = common.get_demos(env)
     p_envs = 4
-    # Two rounds: the seed frames, then one round of updates with the CLI's encoder head,
-    # agent input and DDPG width; evaluation once, at the end.  Small enough that the 26
-    # seed-runs at S = 1, 4, 8 and their compiles keep `make bench` near its 15-minute budget.
+    # Two rounds: the seed frames, then one round of updates with the CLI's recipe;
+    # evaluation once, at the end.  Small enough that the 26 seed-runs at S = 1, 4, 8
+    # and their compiles keep `make bench` near its 15-minute budget.
     frames = env.episode_length * p_envs * 2
-    encoder = pipeline.bc_recipe(env.name)["encoder"]
-    dcfg = pipeline.ddpg_defaults(env.name)
     cfg = TrainConfig(frames=frames, parallel_envs=p_envs, seed_frames=env.episode_length * p_envs, bc_steps=0,
-                      bc_batch=8, eval_every=2, encoder=encoder, **pipeline.agent_recipe(env.name, encoder),
-                      ddpg=dcfg.replace(hidden=64 if quick else dcfg.hidden, batch_size=64 if quick else 256))
+                      bc_batch=8, eval_every=2, **_cli_recipe(env.name, quick))
     program = make_train(common.env_fns(env), common.as_train_demos(demos), cfg)
     n_rounds = cfg.for_env(common.env_fns(env)).rounds
     bc1 = jax.jit(program.pretrain)(jax.random.PRNGKey(0))[0]
@@ -238,7 +245,7 @@ def bench_seeds(quick: bool) -> dict:
 def bench_round(quick: bool) -> dict:
     """Where one online round's time goes (one seed, the CLI's recipe and sizes): each piece jitted apart."""
     import envs
-    from experiments import common, pipeline
+    from experiments import common
     from fish_jax import ddpg
     from fish_jax.bc import BCPolicy
     from fish_jax.ot import ot_rewards
@@ -247,12 +254,8 @@ def bench_round(quick: bool) -> dict:
     env = envs.make("peg_in_cup")
     demos = common.get_demos(env)
     fns = common.env_fns(env)
-    dcfg = pipeline.ddpg_defaults(env.name)
-    dcfg = dcfg.replace(hidden=64 if quick else dcfg.hidden, batch_size=64 if quick else dcfg.batch_size)
-    encoder = pipeline.bc_recipe(env.name)["encoder"]
-    cfg = TrainConfig(bc_steps=0, bc_batch=8, parallel_envs=4 if quick else 10, encoder=encoder,
-                      **pipeline.ot_recipe(env.name, encoder), **pipeline.agent_recipe(env.name, encoder),
-                      ddpg=dcfg).for_env(fns)
+    cfg = TrainConfig(bc_steps=0, bc_batch=8, parallel_envs=4 if quick else 10,
+                      **_cli_recipe(env.name, quick)).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
     P, T, A = cfg.parallel_envs, env.episode_length, env.action_size
     n_upd = cfg.episode_frames // cfg.frames_per_update
@@ -260,7 +263,7 @@ def bench_round(quick: bool) -> dict:
     bc = jax.jit(program.pretrain)(jax.random.PRNGKey(0))[0]
     carry, ctx = jax.jit(program.init)(jax.random.PRNGKey(1), bc)
     D = ctx["demo_feats"].shape[-1]
-    dcfg = scale_action_tiles(dcfg, D)  # as make_train does
+    dcfg = scale_action_tiles(cfg.ddpg, D)  # as make_train does
     placements = env.sample_placements(jax.random.PRNGKey(2), P)
     res = {"parallel_envs": P, "episode_length": T, "updates_per_round": n_upd, "ms": {}}
 

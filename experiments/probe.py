@@ -26,11 +26,6 @@ import os
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
 
 
-def _clearance() -> float:
-    from envs import peg_in_cup
-    return peg_in_cup.INNER_RADIUS - peg_in_cup.PEG_RADIUS
-
-
 def _ridge_squared_errors(x_tr, y_tr, x_te, y_te, lam):
     import numpy as np
     xm, ym = x_tr.mean(0), y_tr.mean(0)
@@ -44,13 +39,13 @@ def main(argv=None):
     import numpy as np
 
     import envs
-    from envs.peg_in_cup import tip_position
+    from envs.peg_in_cup import INNER_RADIUS, PEG_RADIUS, tip_position
     from experiments import common, pipeline
     from fish_jax.bc import BCPolicy
     from fish_jax.encoder import HEADS
     from fish_jax.train import TrainConfig, make_train
 
-    CLEARANCE = _clearance()
+    clearance = INNER_RADIUS - PEG_RADIUS  # how far off the cup's axis the peg still goes in
     p = argparse.ArgumentParser(prog="python -m experiments.probe", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seed", type=int, default=0)
@@ -111,12 +106,12 @@ def main(argv=None):
             spread = rmse(((rs[val:] - rs[:val].mean((0, 1))) ** 2).sum(-1))  # predict the mean
             # A policy that steers by this readout misses the cup whenever it errs by more
             # than the clearance, so this fraction is a rough ceiling on its success.
-            within = float(np.mean(np.sqrt(sq.sum(-1)) < CLEARANCE))
+            within = float(np.mean(np.sqrt(sq.sum(-1)) < clearance))
             print(f"  {target} xy, {name} (steps {steps.start}-{steps.stop - 1}): RMSE {test * 100:.2f} cm "
                   f"(x {per_axis[0] * 100:.2f}, y {per_axis[1] * 100:.2f}; "
                   f"predicting the mean: {spread * 100:.2f} cm; ridge weight {lam:g})"
                   + ("" if target != "cup - tip" else
-                     f"; within the clearance ({CLEARANCE * 100:.1f} cm): {within:.2f} of frames")
+                     f"; within the clearance ({clearance * 100:.1f} cm): {within:.2f} of frames")
                   + ("" if head is None or target != "cup - tip" else
                      f"; remaining-motion head {rmse(((head[val:, steps] - rs[val:]) ** 2).sum(-1)) * 100:.2f} cm"))
 
