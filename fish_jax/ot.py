@@ -2,8 +2,8 @@
 
 r_t = -sum_j P_tj C_tj with the cosine cost C, uniform marginals, absolute epsilon and
 a fixed number of Sinkhorn iterations.  With several demos the one with the highest
-total reward is used.  The cost matrices of all demos come from one batched matmul on
-unit-normalised features.
+total reward is used.  The cost matrices of all demos come from one matmul of the
+rollout's features against all demos' frames; the norms divide afterwards.
 
 Two solvers give the same plan (tests: both against POT to 1e-4):
 - "scaling" (default): Sinkhorn-Knopp matrix scaling in float32, stabilised by
@@ -30,17 +30,27 @@ SOLVERS = ("scaling", "ott")
 COSTS = ("cosine", "euclidean")
 
 
+def _dots(x: jax.Array, y: jax.Array) -> jax.Array:
+    """x_i . y_j for x [T, D], y [..., T', D] -> [..., T, T'].
+
+    One [T, D] x [D, N T'] matmul on x as it lies: an einsum straight to [..., T, T']
+    made XLA transpose the (vmapped) rollout features first, which cost more than the
+    product itself (bench, T = 25: cost 2.7 -> 1.1 ms for 64 x 3 pairs).
+    """
+    d = x @ y.reshape(-1, y.shape[-1]).T  # [T, N T']
+    return jnp.moveaxis(d.reshape(x.shape[0], *y.shape[:-1]), 0, -2)
+
+
 def cosine_cost(x: jax.Array, y: jax.Array) -> jax.Array:
     """C_ij = 1 - cos(x_i, y_j) for x [T, D], y [..., T', D] -> [..., T, T']."""
-    xn = x / (jnp.linalg.norm(x, axis=-1, keepdims=True) + 1e-8)
-    yn = y / (jnp.linalg.norm(y, axis=-1, keepdims=True) + 1e-8)
-    return 1.0 - jnp.einsum("td,...sd->...ts", xn, yn)
+    nx = jnp.linalg.norm(x, axis=-1) + 1e-8
+    ny = jnp.linalg.norm(y, axis=-1) + 1e-8
+    return 1.0 - _dots(x, y) / (nx[:, None] * ny[..., None, :])
 
 
 def euclidean_cost(x: jax.Array, y: jax.Array) -> jax.Array:
     """C_ij = ||x_i - y_j|| for x [T, D], y [..., T', D] -> [..., T, T']."""
-    sq = (jnp.sum(x * x, -1)[:, None] + jnp.sum(y * y, -1)[..., None, :]
-          - 2.0 * jnp.einsum("td,...sd->...ts", x, y))
+    sq = jnp.sum(x * x, -1)[:, None] + jnp.sum(y * y, -1)[..., None, :] - 2.0 * _dots(x, y)
     return jnp.sqrt(jnp.maximum(sq, 1e-12))
 
 
