@@ -227,29 +227,61 @@ def _local_normal(typ, p, size):
     return jax.nn.one_hot(face, 3) * jnp.sign(p)
 
 
+def _world_aligned(model, geoms: np.ndarray) -> np.ndarray:
+    """Mask of `geoms` whose frame stays aligned with the world's axes in every state:
+    identity geom and body orientations up the whole chain, slide joints only, no mocap
+    body (decided at trace time; all False when the model's arrays are traced).  Their
+    rays need no rotation into the geom's frame."""
+    try:
+        parent, mocap = np.asarray(model.body_parentid), np.asarray(model.body_mocapid)
+        jnt_adr, jnt_num = np.asarray(model.body_jntadr), np.asarray(model.body_jntnum)
+        jnt_type, body_quat = np.asarray(model.jnt_type), np.asarray(model.body_quat)
+        geom_body, geom_quat = np.asarray(model.geom_bodyid), np.asarray(model.geom_quat)
+    except jax.errors.TracerArrayConversionError:
+        return np.zeros(geoms.shape, bool)
+    identity = lambda q: bool(np.all(np.abs(np.abs(q) - (1.0, 0.0, 0.0, 0.0)) < 1e-12))
+
+    def aligned_body(b):
+        while b != 0:
+            joints = jnt_type[jnt_adr[b]:jnt_adr[b] + jnt_num[b]]
+            if mocap[b] >= 0 or not identity(body_quat[b]) or np.any(joints != mujoco.mjtJoint.mjJNT_SLIDE):
+                return False
+            b = parent[b]
+        return True
+
+    return np.array([identity(geom_quat[g]) and aligned_body(int(geom_body[g])) for g in geoms], bool)
+
+
 def _ray_params(model, data, geoms: np.ndarray, origin, dirs):
     """Ray parameter of every ray's first hit with each of `geoms` ([R, G], inf for a
     miss) and the geom ids in column order.  origin: [3] (shared) or [R, 3]; dirs:
     unit [R, 3] or [3] (shared)."""
     gtype = np.asarray(model.geom_type)
     origin, dirs = jnp.atleast_2d(origin), jnp.atleast_2d(dirs)
+    aligned = _world_aligned(model, geoms)
     ts, ids = [], []
     for typ in SUPPORTED_TYPES:
-        idx = geoms[gtype[geoms] == typ]
-        if idx.size == 0:
-            continue
-        pos, mat = data.geom_xpos[idx], data.geom_xmat[idx].reshape(-1, 3, 3)
-        if origin.shape[0] == 1:
-            o_l = jnp.einsum("gji,gj->ig", mat, origin - pos)[:, None]  # [3, 1, G]
-        else:
-            o_l = tuple(sum(mat[None, :, j, i] * (origin[:, j:j + 1] - pos[None, :, j])
-                            for j in range(3)) for i in range(3))
-        # Elementwise, not an einsum: XLA then fuses the rotation into each type's
-        # intersection loop instead of writing [3, P, G] to memory first.
-        d_l = tuple(sum(mat[None, :, j, i] * dirs[:, j:j + 1] for j in range(3)) for i in range(3))
-        size = model.geom_size[idx].T[:, None]  # [3, 1, G]
-        ts.append(_DEPTH[typ](tuple(o_l), d_l, tuple(size)))
-        ids.append(idx)
+        for rotated in (False, True):
+            idx = geoms[(gtype[geoms] == typ) & (aligned != rotated)]
+            if idx.size == 0:
+                continue
+            pos = data.geom_xpos[idx]
+            if not rotated:  # the world's axes: the rays as they are, shared by all these geoms
+                o_l = tuple(origin[:, i:i + 1] - pos[None, :, i] for i in range(3))
+                d_l = tuple(dirs[:, i:i + 1] for i in range(3))
+            else:
+                mat = data.geom_xmat[idx].reshape(-1, 3, 3)
+                if origin.shape[0] == 1:
+                    o_l = tuple(jnp.einsum("gji,gj->ig", mat, origin - pos)[:, None])  # [3, 1, G]
+                else:
+                    o_l = tuple(sum(mat[None, :, j, i] * (origin[:, j:j + 1] - pos[None, :, j])
+                                    for j in range(3)) for i in range(3))
+                # Elementwise, not an einsum: XLA then fuses the rotation into each type's
+                # intersection loop instead of writing [3, P, G] to memory first.
+                d_l = tuple(sum(mat[None, :, j, i] * dirs[:, j:j + 1] for j in range(3)) for i in range(3))
+            size = model.geom_size[idx].T[:, None]  # [3, 1, G]
+            ts.append(_DEPTH[typ](o_l, d_l, tuple(size)))
+            ids.append(idx)
     return jnp.concatenate(ts, 1), np.concatenate(ids).astype(np.int32)
 
 

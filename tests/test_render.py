@@ -171,3 +171,23 @@ def test_static_geoms_out_of_view_are_skipped_and_the_image_is_unchanged(peg_env
     scene = mjx.put_model(mujoco.MjModel.from_xml_string(ALL_GEOMS_XML))
     monkeypatch.undo()
     assert R._unseen_static_geoms(scene, "eye", 32, 32, R._visible_geoms(scene, R.DEFAULT_GROUPS)).size == 0
+
+
+def test_world_aligned_geoms_skip_the_rotation_and_the_image_is_unchanged(peg_env, monkeypatch):
+    m, mm = peg_env.mj_model, peg_env.mjx_model
+    visible = R._visible_geoms(mm, R.DEFAULT_GROUPS)
+    name = lambda g: mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(g))
+    rotated = {name(g) for g in visible[~R._world_aligned(mm, visible)]}
+    assert rotated == {"cup_body", "cup_rim", "cup_opening"}  # the mocap cup could turn; the gantry cannot
+    states = [mjx.put_data(m, d) for d in random_peg_datas(peg_env, 4, seed=5)]
+    batch = jax.tree.map(lambda *x: jnp.stack(x), *states)
+    draw = lambda: np.asarray(jax.jit(jax.vmap(lambda x: R.render(mm, x, peg_env.camera_id, 84, 84)))(batch))
+    fast = draw()
+    monkeypatch.setattr(R, "_world_aligned", lambda model, geoms: np.zeros(geoms.shape, bool))
+    np.testing.assert_array_equal(fast, draw())
+    monkeypatch.undo()
+    # Turned geoms and anything below a hinge are rotated (the all-geom scene).
+    scene = mujoco.MjModel.from_xml_string(ALL_GEOMS_XML)
+    geoms = np.arange(scene.ngeom)
+    aligned = {mujoco.mj_id2name(scene, mujoco.mjtObj.mjOBJ_GEOM, int(g)) for g in geoms[R._world_aligned(scene, geoms)]}
+    assert aligned == {"floor", "sphere", "hidden"}
