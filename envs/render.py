@@ -285,22 +285,38 @@ def _ray_params(model, data, geoms: np.ndarray, origin, dirs):
     return jnp.concatenate(ts, 1), np.concatenate(ids).astype(np.int32)
 
 
+# The primary cast runs over the pixels in this many sequential chunks (`lax.map`), when
+# they divide evenly.  Measured side by side (peg-in-cup, session 12): 2 chunks cut the
+# time per frame by 15-20% at batch 16 and by about a third at batch 256 against one
+# pass; 3, 4, 6 or 12 chunks gained less.
+PIXEL_CHUNKS = 2
+
+
 def cast(model, data, camera, height: int, width: int, groups: Sequence[int] = DEFAULT_GROUPS):
     """Cast the camera's rays: (depth [P], geom id [P] or -1, world normal [P, 3], ray dirs)."""
     origin, dirs = camera_rays(model, data, camera, height, width)
     visible = _visible_geoms(model, groups)
     visible = np.setdiff1d(visible, _unseen_static_geoms(model, camera, height, width, visible))
-    gtype = np.asarray(model.geom_type)
     n_pix = dirs.shape[0]
     if visible.size == 0:
         return jnp.full(n_pix, _INF), jnp.full(n_pix, -1, jnp.int32), jnp.zeros((n_pix, 3)), dirs
+    chunks = PIXEL_CHUNKS if n_pix % PIXEL_CHUNKS == 0 else 1
+    depth, geom, normal = jax.lax.map(lambda d: _nearest_hits(model, data, visible, origin, d),
+                                      dirs.reshape(chunks, -1, 3))
+    return depth.reshape(-1), geom.reshape(-1), normal.reshape(-1, 3), dirs
+
+
+def _nearest_hits(model, data, visible: np.ndarray, origin, dirs):
+    """Depth [R], geom id [R] (-1 for a miss) and world normal [R, 3] of the nearest of
+    `visible` along each ray from `origin` (unit dirs [R, 3])."""
+    gtype = np.asarray(model.geom_type)
     t_all, ids_all = _ray_params(model, data, visible, origin, dirs)
     best = jnp.argmin(t_all, 1)
     depth = jnp.min(t_all, 1)
     hit = depth < _INF / 2
-    geom = jnp.where(hit, jnp.asarray(ids_all)[best], -1)
-    # Normals for the winning geom only: its local frame, per type present in the scene.
     g = jnp.asarray(ids_all)[best]
+    geom = jnp.where(hit, g, -1)
+    # Normals for the winning geom only: its local frame, per type present in the scene.
     pos, mat, size = data.geom_xpos[g], data.geom_xmat[g].reshape(-1, 3, 3), model.geom_size[g]
     point = origin + jnp.where(hit, depth, 0.0)[:, None] * dirs
     p_l = jnp.einsum("pji,pj->pi", mat, point - pos)
@@ -310,7 +326,7 @@ def cast(model, data, camera, height: int, width: int, groups: Sequence[int] = D
         n_l = jnp.where((jnp.asarray(gtype)[g] == typ)[:, None], _local_normal(typ, p_l, size), n_l)
     normal = jnp.einsum("pij,pj->pi", mat, n_l)
     normal = normal / (jnp.linalg.norm(normal, axis=-1, keepdims=True) + 1e-12)
-    return depth, geom, normal, dirs
+    return depth, geom, normal
 
 
 def segmentation(model, data, camera, height: int, width: int,
