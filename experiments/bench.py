@@ -274,7 +274,8 @@ def bench_round(quick: bool) -> dict:
     res["ms"]["rollout (physics + render + encode + base + actor)"] = _per(
         timed(lambda: jax.block_until_ready(rollout(ctx, carry.agent.actor, placements)), reps), 1)
     frames = jnp.zeros((P * (T + 1), env.image_size, env.image_size, 3), jnp.uint8)
-    model = BCPolicy(action_dim=A, feature_dim=cfg.feature_dim, encoder_head=cfg.encoder)
+    model = BCPolicy(action_dim=A, feature_dim=cfg.feature_dim, encoder_head=cfg.encoder,
+                     num_filters=cfg.encoder_filters)
     enc = jax.jit(lambda f: model.apply(bc, f, method=BCPolicy.encode))
     jax.block_until_ready(enc(frames))
     res["ms"]["encode P x (T+1) frames (inside the rollout)"] = _per(

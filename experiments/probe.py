@@ -53,6 +53,7 @@ def main(argv=None):
     p.add_argument("--bc-pad", type=int, default=None, help="default: the task's recipe")
     p.add_argument("--encoder", default=None, choices=HEADS, help="default: the task's recipe")
     p.add_argument("--bc-aux", type=float, default=None, help="default: the task's recipe")
+    p.add_argument("--encoder-filters", type=int, default=None, help="conv filters per layer (default 32)")
     p.add_argument("--play-episodes", type=int, default=None, help="default: the task's recipe")
     p.add_argument("--shadows", action="store_true", help="render the lights' shadows (demos and BC remade)")
     p.add_argument("--episodes", type=int, default=200)
@@ -61,12 +62,12 @@ def main(argv=None):
     demos = common.get_demos(env)
     fns = common.env_fns(env)
     cfg = TrainConfig(**pipeline.bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux,
-                                                args.play_episodes)).for_env(fns)
+                                                args.play_episodes, args.encoder_filters)).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
     _, k_bc, _ = common.seed_keys([args.seed])
     bc = jax.tree.map(lambda x: x[0], pipeline.phase1(program, cfg, env, demos, [args.seed], k_bc,
                                                       common.DEFAULT_CACHE))
-    model = BCPolicy(env.action_size, cfg.feature_dim, encoder_head=cfg.encoder,
+    model = BCPolicy(env.action_size, cfg.feature_dim, encoder_head=cfg.encoder, num_filters=cfg.encoder_filters,
                      remaining_head=cfg.bc_aux_weight > 0)
 
     def episode(placement, offset):

@@ -25,9 +25,11 @@ def _spearman(a, b):
 
 def make_reward_check(env: Env, demo_pixels, demo_actions, *, n_placements: int = 8, n_perturbed: int = 6,
                       knn_k: int = 5, offset_scale: float = 0.2, feature_dim: int = 512,
-                      encoder_head: str = "dense", ot_cost: str = "cosine", ot_features: str = "z"):
+                      encoder_head: str = "dense", ot_cost: str = "cosine", ot_features: str = "z",
+                      num_filters: int = 32):
     """Returns check(bc_params, rng) -> dict of arrays (one jitted program; vmappable over params)."""
-    model = BCPolicy(action_dim=env.action_size, feature_dim=feature_dim, encoder_head=encoder_head)
+    model = BCPolicy(action_dim=env.action_size, feature_dim=feature_dim, encoder_head=encoder_head,
+                     num_filters=num_filters)
     mask = jnp.asarray(env.guide_mask)
     demo_pixels, demo_actions = jnp.asarray(demo_pixels), jnp.asarray(demo_actions)
     T = env.episode_length

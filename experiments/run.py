@@ -56,6 +56,8 @@ def parse_args(argv=None):
     p.add_argument("--bc-pad", type=int, default=None, help="BC random-shift pad in pixels (default: per task)")
     p.add_argument("--encoder", default=None, choices=HEADS,
                    help="encoder head: the paper's dense layer or a spatial-softmax keypoint layer (default: per task)")
+    p.add_argument("--encoder-filters", type=int, default=None,
+                   help="conv filters per encoder layer (default: 32, the paper's)")
     p.add_argument("--bc-aux", type=float, default=None,
                    help="weight of BC's remaining-motion target, 0 = the paper's BC (default: per task)")
     p.add_argument("--play-episodes", type=int, default=None,
@@ -111,7 +113,8 @@ def parse_args(argv=None):
         p.error("--bc-aux must be >= 0")
     if args.play_episodes is not None and args.play_episodes < 0:
         p.error("--play-episodes must be >= 0")
-    for name in ("frames", "parallel_envs", "eval_every", "chunk", "bc_batch", "ddpg_hidden", "ddpg_batch"):
+    for name in ("frames", "parallel_envs", "eval_every", "chunk", "bc_batch", "ddpg_hidden", "ddpg_batch",
+                 "encoder_filters"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     args.out = args.out or os.path.join("runs", f"{args.task}-{args.method}")

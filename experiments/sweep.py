@@ -63,7 +63,8 @@ def main(argv=None):
     ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}
     top_over = {k: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if not k.startswith("ddpg.")}
     recipe = pipeline.bc_recipe(env.name, *(top_over.pop(k, None) for k in ("bc_steps", "bc_pad", "encoder",
-                                                                             "bc_aux_weight", "play_episodes")))
+                                                                             "bc_aux_weight", "play_episodes",
+                                                                             "encoder_filters")))
     recipe.update(pipeline.ot_recipe(env.name, recipe["encoder"], args.observation,
                                      *(top_over.pop(k, None) for k in ("ot_features", "ot_cost", "ot_dims"))))
     recipe.update(pipeline.agent_recipe(env.name, recipe["encoder"], args.observation, top_over.pop("agent_features", None)))
@@ -103,7 +104,7 @@ def main(argv=None):
                                 "observation": args.observation,
                                 "base_val_success": float(np.asarray(base["success"]).mean()),
                                 "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad, "encoder": cfg.encoder, "aux": cfg.bc_aux_weight,
-                                       "play": cfg.play_episodes},
+                                       "play": cfg.play_episodes, "filters": cfg.encoder_filters},
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
                                 "agent": cfg.agent_features, "privileged": list(cfg.privileged),
                                 "final": final.tolist(), "last3": float(last3),

@@ -39,16 +39,18 @@ class BCHead(nn.Module):
 class BCPolicy(nn.Module):
     """Encoder followed by the BC head; `encode` gives features only.
     `encoder_head`: "dense" (the paper's) or "keypoints" (see fish_jax.encoder);
-    `remaining_head`: add the linear remaining-motion head (module doc)."""
+    `remaining_head`: add the linear remaining-motion head (module doc); `num_filters`:
+    the encoder's conv width."""
     action_dim: int
     feature_dim: int = 512
     hidden: int = 1024
     encoder_head: str = "dense"
+    num_filters: int = 32
     remaining_head: bool = False
     motion_head: bool = False
 
     def setup(self):
-        self.encoder = Encoder(feature_dim=self.feature_dim, head=self.encoder_head)
+        self.encoder = Encoder(feature_dim=self.feature_dim, head=self.encoder_head, num_filters=self.num_filters)
         self.head = BCHead(self.action_dim, self.hidden)
         if self.remaining_head:
             self.remaining = nn.Dense(self.action_dim)
