@@ -163,7 +163,8 @@ def reward_check(args, env, demos, cfg, bc_params, keys, out):
     t0 = time.time()
     check = jax.jit(jax.vmap(make_reward_check(env, demos.pixels, demos.actions, knn_k=cfg.knn_k,
                                                  encoder_head=cfg.encoder, ot_cost=cfg.ot_cost,
-                                                 ot_features=cfg.ot_features, num_filters=cfg.encoder_filters)))
+                                                 ot_features=cfg.ot_features, num_filters=cfg.encoder_filters,
+                                                 ot_dims=cfg.ot_dims)))
     rc = check(bc_params, jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys))
     rc = jax.tree.map(np.asarray, rc)
     per_seed = [summarize(jax.tree.map(lambda x: x[i], rc)) for i in range(len(keys))]

@@ -26,7 +26,7 @@ def _spearman(a, b):
 def make_reward_check(env: Env, demo_pixels, demo_actions, *, n_placements: int = 8, n_perturbed: int = 6,
                       knn_k: int = 5, offset_scale: float = 0.2, feature_dim: int = 512,
                       encoder_head: str = "dense", ot_cost: str = "cosine", ot_features: str = "z",
-                      num_filters: int = 32):
+                      num_filters: int = 32, ot_dims=None):
     """Returns check(bc_params, rng) -> dict of arrays (one jitted program; vmappable over params)."""
     model = BCPolicy(action_dim=env.action_size, feature_dim=feature_dim, encoder_head=encoder_head,
                      num_filters=num_filters)
@@ -37,7 +37,7 @@ def make_reward_check(env: Env, demo_pixels, demo_actions, *, n_placements: int 
     def check(bc_params, rng):
         enc = lambda px: model.apply(bc_params, px, method=BCPolicy.encode)
         demo_feats = jax.vmap(enc)(demo_pixels)
-        view = make_ot_view(demo_feats, ot_features)
+        view = make_ot_view(demo_feats, ot_features, ot_dims)
         demo_view = view(demo_feats)
         keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
         kp, ko = jax.random.split(rng)
