@@ -58,9 +58,10 @@ def placement_map(placements, success, env, path):
     ax.scatter(env.demo_placements[:, 0], env.demo_placements[:, 1], marker="*", s=160, c="k", label="demos")
     ax.set(xlim=(env.placement_low[0] - 0.01, env.placement_high[0] + 0.01),
            ylim=(env.placement_low[1] - 0.01, env.placement_high[1] + 0.01), aspect="equal",
-           xlabel="x", ylabel="y", title="success per placement (mean over seeds)")
-    fig.colorbar(sc, ax=ax, shrink=0.8)
-    ax.legend(fontsize=7, loc="upper right")
+           xlabel="x (m)", ylabel="y (m)", title="success per placement")
+    fig.colorbar(sc, ax=ax, shrink=0.8, label="success (mean over seeds)")
+    # Below the axes: inside, it hid the placements in its corner.
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, frameon=False)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
