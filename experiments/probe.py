@@ -95,7 +95,7 @@ def main(argv=None):
     rmse = lambda sq: float(np.sqrt(sq.mean()))
     lams = [10.0 ** k for k in range(-3, 3)]
     print(f"BC {cfg.bc_steps} steps, pad {cfg.bc_pad}, {cfg.encoder} head, aux {cfg.bc_aux_weight:g}, "
-          f"play {cfg.play_episodes}, seed {args.seed}: ridge readouts from z, RMSE")
+          f"play {cfg.play_episodes}, {cfg.encoder_filters} filters, seed {args.seed}: ridge readouts from z, RMSE")
     for target, ys in (("cup - tip", cup - tip), ("tip", tip), ("cup", cup)):
         for name, steps in (("approach", slice(4, 12)), ("insertion", slice(12, env.episode_length))):
             zs, rs = z[:, steps], ys[:, steps]
