@@ -250,7 +250,7 @@ def bench_round(quick: bool) -> dict:
     from fish_jax.bc import BCPolicy
     from fish_jax.ot import ot_rewards
     from fish_jax.replay import replay_add, replay_init, replay_sample
-    from fish_jax.train import TrainConfig, make_ot_view, make_train, scale_action_tiles
+    from fish_jax.train import TrainConfig, bc_policy, make_ot_view, make_train, scale_action_tiles
     env = envs.make("peg_in_cup")
     demos = common.get_demos(env)
     fns = common.env_fns(env)
@@ -274,14 +274,13 @@ def bench_round(quick: bool) -> dict:
     res["ms"]["rollout (physics + render + encode + base + actor)"] = _per(
         timed(lambda: jax.block_until_ready(rollout(ctx, carry.agent.actor, placements)), reps), 1)
     frames = jnp.zeros((P * (T + 1), env.image_size, env.image_size, 3), jnp.uint8)
-    model = BCPolicy(action_dim=A, feature_dim=cfg.feature_dim, encoder_head=cfg.encoder,
-                     num_filters=cfg.encoder_filters)
+    model = bc_policy(cfg, A)
     enc = jax.jit(lambda f: model.apply(bc, f, method=BCPolicy.encode))
     jax.block_until_ready(enc(frames))
     res["ms"]["encode P x (T+1) frames (inside the rollout)"] = _per(
         timed(lambda: jax.block_until_ready(enc(frames)), reps), 1)
     feats = jax.random.normal(jax.random.PRNGKey(3), (P, T + 1, D))
-    view = make_ot_view(ctx["demo_feats"], cfg.ot_features, cfg.ot_dims)  # as the training round does
+    view = make_ot_view(ctx["demo_feats"], cfg)  # as the training round does
     ot = jax.jit(jax.vmap(lambda z: ot_rewards(view(z), view(ctx["demo_feats"]), cost=cfg.ot_cost)[0]))
     jax.block_until_ready(ot(feats))
     res["ms"]["OT rewards, P episodes"] = _per(timed(lambda: jax.block_until_ready(ot(feats)), reps), 1)

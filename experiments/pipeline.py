@@ -34,7 +34,8 @@ AGENT_FEATURES = {("peg_in_cup", "keypoints"): "relational"}
 def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None, play=None, filters=None) -> dict:
     """The phase-1 TrainConfig fields for `task`; each argument given overrides the recipe."""
     encoder = encoder or BC_ENCODER.get(task, "dense")
-    return dict(bc_steps=steps or BC_STEPS.get(task, 1000), encoder=encoder, encoder_filters=filters or 32,
+    return dict(bc_steps=steps or BC_STEPS.get(task, 1000), encoder=encoder,
+                encoder_filters=filters or TrainConfig.encoder_filters,
                 bc_pad=BC_PAD.get((task, encoder), 4) if pad is None else pad,
                 bc_aux_weight=float(BC_AUX.get(task, 0.0) if aux is None else aux),
                 play_episodes=int(BC_PLAY.get(task, 0) if play is None else play))
@@ -136,7 +137,7 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     """BC params per seed, from the cache where present (keyed by task, seed, recipe, demos)."""
     digest = common.demos_digest(demos)
     variant = "" if cfg.encoder == "dense" else f"_{cfg.encoder}"  # the paper's recipe keeps the old names
-    variant += f"_f{cfg.encoder_filters}" if cfg.encoder_filters != 32 else ""
+    variant += f"_f{cfg.encoder_filters}" if cfg.encoder_filters != TrainConfig.encoder_filters else ""
     variant += f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else ""
     variant += f"_play{cfg.play_episodes}w{cfg.bc_motion_weight:g}b{cfg.bc_play_batch}" if cfg.play_episodes else ""
     paths = [os.path.join(cache_dir, env.name,
@@ -161,10 +162,7 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
 def reward_check(args, env, demos, cfg, bc_params, keys, out):
     """The OT-reward check for every seed's encoder; saved as reward_check.json/png in `out`."""
     t0 = time.time()
-    check = jax.jit(jax.vmap(make_reward_check(env, demos.pixels, demos.actions, knn_k=cfg.knn_k,
-                                                 encoder_head=cfg.encoder, ot_cost=cfg.ot_cost,
-                                                 ot_features=cfg.ot_features, num_filters=cfg.encoder_filters,
-                                                 ot_dims=cfg.ot_dims)))
+    check = jax.jit(jax.vmap(make_reward_check(env, demos.pixels, demos.actions, cfg)))
     rc = check(bc_params, jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys))
     rc = jax.tree.map(np.asarray, rc)
     per_seed = [summarize(jax.tree.map(lambda x: x[i], rc)) for i in range(len(keys))]

@@ -43,7 +43,7 @@ def main(argv=None):
     from experiments import common, pipeline
     from fish_jax.bc import BCPolicy
     from fish_jax.encoder import HEADS
-    from fish_jax.train import TrainConfig, make_train
+    from fish_jax.train import TrainConfig, bc_policy, make_train
 
     clearance = INNER_RADIUS - PEG_RADIUS  # how far off the cup's axis the peg still goes in
     p = argparse.ArgumentParser(prog="python -m experiments.probe", description=__doc__,
@@ -67,8 +67,7 @@ def main(argv=None):
     _, k_bc, _ = common.seed_keys([args.seed])
     bc = jax.tree.map(lambda x: x[0], pipeline.phase1(program, cfg, env, demos, [args.seed], k_bc,
                                                       common.DEFAULT_CACHE))
-    model = BCPolicy(env.action_size, cfg.feature_dim, encoder_head=cfg.encoder, num_filters=cfg.encoder_filters,
-                     remaining_head=cfg.bc_aux_weight > 0)
+    model = bc_policy(cfg, env.action_size)
 
     def episode(placement, offset):
         s = env.reset(jax.random.PRNGKey(0), placement)

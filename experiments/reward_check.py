@@ -15,21 +15,21 @@ from envs import Env
 from fish_jax import base as base_lib
 from fish_jax.bc import BCPolicy
 from fish_jax.ot import ot_rewards
-from fish_jax.train import make_ot_view
+from fish_jax.train import TrainConfig, bc_policy, make_ot_view
 
 
-def _spearman(a, b):
+def spearman(a, b) -> float:
+    """Spearman rank correlation of two 1-d arrays (ties ranked by position)."""
     ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
-def make_reward_check(env: Env, demo_pixels, demo_actions, *, n_placements: int = 8, n_perturbed: int = 6,
-                      knn_k: int = 5, offset_scale: float = 0.2, feature_dim: int = 512,
-                      encoder_head: str = "dense", ot_cost: str = "cosine", ot_features: str = "z",
-                      num_filters: int = 32, ot_dims=None):
-    """Returns check(bc_params, rng) -> dict of arrays (one jitted program; vmappable over params)."""
-    model = BCPolicy(action_dim=env.action_size, feature_dim=feature_dim, encoder_head=encoder_head,
-                     num_filters=num_filters)
+def make_reward_check(env: Env, demo_pixels, demo_actions, config: TrainConfig, *, n_placements: int = 8,
+                      n_perturbed: int = 6, offset_scale: float = 0.2):
+    """Returns check(bc_params, rng) -> dict of arrays (one jitted program; vmappable over params).
+    `config` gives the BC model (`bc_policy`), the VINN base's k and the OT reward's view and cost."""
+    model = bc_policy(config, env.action_size)
+    knn_k, ot_cost = config.knn_k, config.ot_cost
     mask = jnp.asarray(env.guide_mask)
     demo_pixels, demo_actions = jnp.asarray(demo_pixels), jnp.asarray(demo_actions)
     T = env.episode_length
@@ -37,7 +37,7 @@ def make_reward_check(env: Env, demo_pixels, demo_actions, *, n_placements: int 
     def check(bc_params, rng):
         enc = lambda px: model.apply(bc_params, px, method=BCPolicy.encode)
         demo_feats = jax.vmap(enc)(demo_pixels)
-        view = make_ot_view(demo_feats, ot_features, ot_dims)
+        view = make_ot_view(demo_feats, config)
         demo_view = view(demo_feats)
         keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
         kp, ko = jax.random.split(rng)
@@ -77,7 +77,7 @@ def summarize(result) -> dict:
             wins += float((s[:, None] > f[None, :]).sum() + 0.5 * (s[:, None] == f[None, :]).sum())
             pairs += len(s) * len(f)
     return {"pairwise_accuracy": wins / pairs if pairs else float("nan"), "pairs": pairs,
-            "spearman_return_vs_neg_distance": _spearman(ret.ravel(), -dist.ravel()),
+            "spearman_return_vs_neg_distance": spearman(ret.ravel(), -dist.ravel()),
             "success_rate_of_rollouts": float(succ.mean())}
 
 

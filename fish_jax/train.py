@@ -41,14 +41,15 @@ PRIVILEGED = ("agent", "base")
 PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
 
 
-def make_ot_view(demo_feats, ot_features: str = "z", ot_dims=None) -> Callable:
-    """What the OT reward compares: z -> z, z[..., ot_dims], or relational keypoint features
-    (roles from the demo features [N, T, D]); the same view applies to rollout and demos."""
-    if ot_features == "relational":
+def make_ot_view(demo_feats, config: "TrainConfig") -> Callable:
+    """What the OT reward compares, as `config` says: z -> z, z[..., ot_dims], or relational
+    keypoint features (roles from the demo features [N, T, D]); the same view applies to
+    rollout and demo features."""
+    if config.ot_features == "relational":
         roles = keypoint_roles(demo_feats)
         return lambda z: relational_features(z, roles)
-    if ot_dims is not None:
-        idx = np.asarray(ot_dims)
+    if config.ot_dims is not None:
+        idx = np.asarray(config.ot_dims)
         return lambda z: z[..., idx]
     return lambda z: z
 
@@ -183,6 +184,14 @@ def base_kind_of(config: TrainConfig) -> str:
     return config.base if config.method == "fish" else config.method
 
 
+def bc_policy(config: TrainConfig, action_dim: int) -> BCPolicy:
+    """The BC model (encoder and heads) that `config`'s phase 1 trains; every reader of
+    the cached BC parameters builds it here, so the two cannot drift apart."""
+    return BCPolicy(action_dim=action_dim, feature_dim=config.feature_dim, encoder_head=config.encoder,
+                    num_filters=config.encoder_filters, remaining_head=config.bc_aux_weight > 0,
+                    motion_head=config.play_episodes > 0)
+
+
 def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     if config.method not in METHODS:
         raise ConfigError(f"unknown method {config.method!r}; valid: {', '.join(METHODS)}")
@@ -250,9 +259,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     mask = jnp.asarray(env_fns.guide_mask, jnp.float32)
     eval_placements = jnp.asarray(env_fns.eval_placements, jnp.float32)
     demo_pixels, demo_actions = jnp.asarray(demos.pixels), jnp.asarray(demos.actions, jnp.float32)
-    model = BCPolicy(action_dim=A, feature_dim=config.feature_dim, encoder_head=config.encoder,
-                     num_filters=config.encoder_filters,
-                     remaining_head=config.bc_aux_weight > 0, motion_head=config.play_episodes > 0)
+    model = bc_policy(config, A)
     dcfg = config.ddpg
     base_kind = base_kind_of(config)
     priv_agent, priv_base = "agent" in privileged, "base" in privileged
@@ -362,7 +369,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     def episode_rewards(ctx, ep):
         if config.reward == "oracle":
             return ep["dense"]
-        view = make_ot_view(ctx["demo_feats"], config.ot_features, config.ot_dims)
+        view = make_ot_view(ctx["demo_feats"], config)
         demo_view = view(ctx["demo_feats"])
         frame_rewards, _ = jax.vmap(lambda z: ot_rewards(view(z), demo_view, cost=config.ot_cost))(ep["z"])
         return frame_rewards[:, 1:]  # the action at o_t is credited with o_{t+1}'s reward
