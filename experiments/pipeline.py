@@ -29,6 +29,8 @@ BC_PLAY = {}  # play episodes before BC per task (fish_jax.play; taken from the 
 OT_RECIPE = {("peg_in_cup", "keypoints"): dict(ot_features="relational", ot_cost="euclidean")}
 # What the actor and critic see per (task, encoder head) with pixels (default: z, the paper's).
 AGENT_FEATURES = {("peg_in_cup", "keypoints"): "relational"}
+# Where the relational views read the placed object's keypoints per task (default: each frame).
+OBJECT_FRAME = {}
 
 
 def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None, play=None, filters=None) -> dict:
@@ -51,10 +53,11 @@ def ot_recipe(task: str, encoder: str, observation: str = "pixels", features=Non
                 ot_cost=cost or recipe.get("ot_cost", "cosine"))
 
 
-def agent_recipe(task: str, encoder: str, observation: str = "pixels", features=None) -> dict:
-    """The actor's and critic's input (TrainConfig.agent_features) for `task`; `features` overrides."""
+def agent_recipe(task: str, encoder: str, observation: str = "pixels", features=None, object_frame=None) -> dict:
+    """The actor's and critic's input (TrainConfig.agent_features) and where the relational
+    views read the object (TrainConfig.object_frame) for `task`; arguments given override."""
     default = AGENT_FEATURES.get((task, encoder), "z") if observation == "pixels" else "z"
-    return dict(agent_features=features or default)
+    return dict(agent_features=features or default, object_frame=object_frame or OBJECT_FRAME.get(task, "each"))
 
 
 DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
@@ -115,7 +118,7 @@ def build_config(args, env) -> TrainConfig:
     bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux, args.play_episodes,
                    args.encoder_filters)
     ot = ot_recipe(env.name, bc["encoder"], args.observation, args.ot_features, args.ot_cost, args.ot_dims)
-    agent = agent_recipe(env.name, bc["encoder"], args.observation, args.agent_features)
+    agent = agent_recipe(env.name, bc["encoder"], args.observation, args.agent_features, args.object_frame)
     return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward,
                        frames=args.frames, **bc, **ot, **agent,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
@@ -123,6 +126,16 @@ def build_config(args, env) -> TrainConfig:
                        privileged=args.privileged,
                        ddpg=ddpg_defaults(env.name).replace(batch_size=args.ddpg_batch,
                                                             **({"hidden": args.ddpg_hidden} if args.ddpg_hidden else {})))
+
+
+def config_differences(old: dict, record: dict) -> set:
+    """Keys whose values differ between a run's saved config record and this run's.  A
+    TrainConfig field missing from the old record (added to the code after that run) counts
+    as equal when this run leaves it at its default, which keeps the old behaviour."""
+    defaults = json.loads(json.dumps({f.name: f.default for f in dataclasses.fields(TrainConfig)
+                                      if f.name != "ddpg" and f.default is not dataclasses.MISSING}, default=float))
+    return {k for k in set(old) | set(record)
+            if (old[k] if k in old else defaults.get(k, object())) != record.get(k)}
 
 
 def config_record(args, cfg: TrainConfig, demos) -> dict:
@@ -195,7 +208,7 @@ def run_experiment(args, env, demos, eval_placements):
     if args.resume and os.path.exists(cfg_path):
         with open(cfg_path) as f:
             old = json.load(f)
-        diff = {k for k in set(old) | set(record) if old.get(k) != record.get(k)}
+        diff = config_differences(old, record)
         if diff:
             raise common.CheckpointError(f"--resume: {out} was made with a different config ({sorted(diff)})")
     with open(cfg_path, "w") as f:
@@ -227,7 +240,11 @@ def run_experiment(args, env, demos, eval_placements):
     done_rounds = 0
     latest = os.path.join(ckpt_dir, "latest")
     if args.resume and os.path.exists(latest):
-        carry, m = common.load_tree(latest, carry, meta)
+        carry, m = common.load_tree(latest, carry)
+        diff = config_differences(json.loads(m.get("config", "{}")), record)
+        if diff:
+            raise common.CheckpointError(f"checkpoint {latest} does not match this run: its config differs in "
+                                         f"{sorted(diff)}")
         done_rounds = int(json.loads(m["round"]))
         with open(os.path.join(out, "history.json")) as f:
             history = json.load(f)[:done_rounds]

@@ -20,7 +20,7 @@ def parse_args(argv=None):
     import envs
     from fish_jax.encoder import HEADS
     from fish_jax.ot import COSTS
-    from fish_jax.train import AGENT_FEATURES, OT_FEATURES, PRIVILEGED
+    from fish_jax.train import AGENT_FEATURES, OBJECT_FRAMES, OT_FEATURES, PRIVILEGED
     p = argparse.ArgumentParser(prog="python -m experiments.run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg_in_cup", help=f"one of: {', '.join(envs.TASKS)}")
@@ -44,6 +44,9 @@ def parse_args(argv=None):
     p.add_argument("--agent-features", default=None, choices=AGENT_FEATURES,
                    help="what the actor and critic see: z (the paper's), or (keypoint encoder) the robot "
                         "keypoints' offsets from the placed object's (default: per task and encoder)")
+    p.add_argument("--object-frame", default=None, choices=OBJECT_FRAMES,
+                   help="where the relational views read the placed object's keypoints: each frame, or "
+                        "the episode's first, with the robot at home (default: per task)")
     p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
                    help="state: the env's privileged state features in place of the BC encoder "
                         "(a perception-free diagnostic: no phase 1, no reward check, nothing rendered)")

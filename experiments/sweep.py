@@ -67,7 +67,8 @@ def main(argv=None):
                                                                              "encoder_filters")))
     recipe.update(pipeline.ot_recipe(env.name, recipe["encoder"], args.observation,
                                      *(top_over.pop(k, None) for k in ("ot_features", "ot_cost", "ot_dims"))))
-    recipe.update(pipeline.agent_recipe(env.name, recipe["encoder"], args.observation, top_over.pop("agent_features", None)))
+    recipe.update(pipeline.agent_recipe(env.name, recipe["encoder"], args.observation,
+                                        *(top_over.pop(k, None) for k in ("agent_features", "object_frame"))))
     cfg = TrainConfig(method="fish", base=env.task.base_policy, reward=args.reward, frames=args.frames,
                       observation=args.observation, privileged=tuple(x for x in args.privileged.split(",") if x),
                       **recipe,
@@ -106,7 +107,8 @@ def main(argv=None):
                                 "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad, "encoder": cfg.encoder, "aux": cfg.bc_aux_weight,
                                        "play": cfg.play_episodes, "filters": cfg.encoder_filters},
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
-                                "agent": cfg.agent_features, "privileged": list(cfg.privileged),
+                                "agent": cfg.agent_features, "object_frame": cfg.object_frame,
+                                "privileged": list(cfg.privileged),
                                 "final": final.tolist(), "last3": float(last3),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")
 

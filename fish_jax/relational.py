@@ -75,29 +75,32 @@ def keypoint_roles(demo_feats: jax.Array, object_tolerance: float = 0.1) -> Keyp
     return KeypointRoles(robot, obj / obj.sum())
 
 
-def _object_offsets(z, roles):
-    """z [..., 2K] -> [..., K, 2]: each keypoint's offset from the object keypoints' weighted centroid."""
+def _object_offsets(z, roles, object_z=None):
+    """z [..., 2K] -> [..., K, 2]: each keypoint's offset from the object keypoints' weighted
+    centroid, read off `object_z` (broadcast against z) when given, else off z itself."""
     kp = _keypoints(z)
-    return kp - jnp.einsum("...kd,k->...d", kp, roles.object)[..., None, :]
+    ref = kp if object_z is None else _keypoints(object_z)
+    return kp - jnp.einsum("...kd,k->...d", ref, roles.object)[..., None, :]
 
 
-def relational_features(z: jax.Array, roles: KeypointRoles) -> jax.Array:
-    """z [..., 2K] -> [..., 2K]: sqrt(robot weight) x (keypoint - object centroid), flattened."""
-    return _flat(_object_offsets(z, roles) * jnp.sqrt(roles.robot)[:, None])
+def relational_features(z: jax.Array, roles: KeypointRoles, object_z: jax.Array | None = None) -> jax.Array:
+    """z [..., 2K] -> [..., 2K]: sqrt(robot weight) x (keypoint - object centroid), flattened;
+    the centroid from `object_z` when given (e.g. an episode's first frame, z[..., :1, :])."""
+    return _flat(_object_offsets(z, roles, object_z) * jnp.sqrt(roles.robot)[:, None])
 
 
-def robot_offsets(z: jax.Array, roles: KeypointRoles) -> jax.Array:
-    """z [..., 2K] -> [..., 2K]: each robot keypoint's offset from the object centroid,
-    unweighted (an input for the actor and critic); zero for keypoints whose robot weight
-    is under a tenth of the uniform 1/K."""
+def robot_offsets(z: jax.Array, roles: KeypointRoles, object_z: jax.Array | None = None) -> jax.Array:
+    """z [..., 2K] -> [..., 2K]: each robot keypoint's offset from the object centroid (from
+    `object_z` when given), unweighted (an input for the actor and critic); zero for
+    keypoints whose robot weight is under a tenth of the uniform 1/K."""
     robot = roles.robot > 0.1 / roles.robot.shape[0]
-    return _flat(_object_offsets(z, roles) * robot[:, None])
+    return _flat(_object_offsets(z, roles, object_z) * robot[:, None])
 
 
-def robot_offsets_scale(demo_feats: jax.Array, roles: KeypointRoles) -> jax.Array:
+def robot_offsets_scale(demo_feats: jax.Array, roles: KeypointRoles, object_z: jax.Array | None = None) -> jax.Array:
     """The RMS per robot coordinate of `robot_offsets` over the demo frames [N, T, 2K]:
     dividing by it gives the actor unit-scale inputs (raw offsets are ~0.03 per cm on
     peg-in-cup)."""
-    demo = robot_offsets(demo_feats, roles)
+    demo = robot_offsets(demo_feats, roles, object_z)
     n_robot = jnp.maximum(jnp.sum(jnp.any(demo != 0, axis=(0, 1))), 1)
     return jnp.maximum(jnp.sqrt(jnp.sum(demo ** 2) / (demo[..., 0].size * n_robot)), 1e-8)

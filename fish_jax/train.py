@@ -37,6 +37,7 @@ METHODS = ("fish", "openloop", "vinn", "bc")
 SCHEDULES = ("rounds", "interleaved")
 OT_FEATURES = ("z", "relational")
 AGENT_FEATURES = ("z", "relational")
+OBJECT_FRAMES = ("each", "first")
 PRIVILEGED = ("agent", "base")
 PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
 
@@ -47,6 +48,8 @@ def make_ot_view(demo_feats, config: "TrainConfig") -> Callable:
     rollout and demo features."""
     if config.ot_features == "relational":
         roles = keypoint_roles(demo_feats)
+        if config.object_frame == "first":  # the object's keypoints as the episode's first frame shows them
+            return lambda z: relational_features(z, roles, z[..., :1, :])
         return lambda z: relational_features(z, roles)
     if config.ot_dims is not None:
         idx = np.asarray(config.ot_dims)
@@ -106,6 +109,11 @@ class TrainConfig:
     # the robot keypoints' offsets from the placed object's, at unit RMS over the demo
     # frames (fish_jax.relational.robot_offsets / robot_offsets_scale; roles read off the demos).
     agent_features: str = struct.field(pytree_node=False, default="z")
+    # Where the relational views (OT and agent) read the placed object's keypoints: "each"
+    # frame, or the episode's "first" frame, where the robot stands at home, clear of the
+    # object (the object stands still; later frames' object keypoints drift towards the
+    # robot as it covers the object).
+    object_frame: str = struct.field(pytree_node=False, default="each")
     # "pixels": features from the BC encoder; "state": the env's `obs` already returns
     # privileged features, used as z as they are (a perception-free diagnostic; no phase 1).
     observation: str = struct.field(pytree_node=False, default="pixels")
@@ -232,6 +240,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
             isinstance(i, int) and 0 <= i < config.feature_dim for i in config.ot_dims)):
         raise ConfigError(f"ot_dims must be a non-empty tuple of feature indices in [0, {config.feature_dim}), "
                           f"got {config.ot_dims!r}")
+    if config.object_frame not in OBJECT_FRAMES:
+        raise ConfigError(f"unknown object_frame {config.object_frame!r}; valid: {', '.join(OBJECT_FRAMES)}")
     if config.ot_features not in OT_FEATURES:
         raise ConfigError(f"unknown OT features {config.ot_features!r}; valid: {', '.join(OT_FEATURES)}")
     if config.ot_features == "relational" and (config.observation != "pixels" or config.encoder != "keypoints"
@@ -293,17 +303,19 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         ctx = {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
         if config.agent_features == "relational":  # read off the demos once, not per step
             roles = keypoint_roles(demo_feats)
-            ctx["agent_view"] = (roles, robot_offsets_scale(demo_feats, roles))
+            first = demo_feats[:, :1] if config.object_frame == "first" else None
+            ctx["agent_view"] = (roles, robot_offsets_scale(demo_feats, roles, first))
         return ctx
 
-    def agent_view(ctx, z, priv):
-        """What the actor and critic see: z, its relational view, or the privileged features."""
+    def agent_view(ctx, z, priv, z_first):
+        """What the actor and critic see: z, its relational view, or the privileged features
+        (z_first: the episode's first frame's z, broadcast against z)."""
         if priv_agent:
             return priv
         if config.agent_features == "z":
             return z
         roles, scale = ctx["agent_view"]
-        return robot_offsets(z, roles) / scale
+        return robot_offsets(z, roles, z_first if config.object_frame == "first" else None) / scale
 
     def base_action(ctx, z, t, demo_idx):
         if base_kind == "vinn":
@@ -340,7 +352,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
             if actor is None:
                 a_r, a = jnp.zeros_like(a_b), a_b
             else:
-                a_r, a = ddpg.act(dcfg, actor, agent_view(ctx, z, priv), a_b, mask, eps=None if rng is None else eps)
+                a_r, a = ddpg.act(dcfg, actor, agent_view(ctx, z, priv, z0), a_b, mask, eps=None if rng is None else eps)
             states = jax.vmap(env_fns.step)(states, a)
             z_next = encode(ctx["bc"], jax.vmap(env_fns.obs)(states))
             dense = jax.vmap(env_fns.dense_reward)(states)
@@ -440,7 +452,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         rewards = episode_rewards(ctx, ep)
         returns = rewards.sum(-1)
         scale = jnp.where(c.round == 0, auto_reward_scale(returns, config.reward_scale_target), c.reward_scale)
-        replay = replay_add(c.replay, agent_view(ctx, ep["z"], ep["priv"]), ep["a_b"], ep["a_r"], rewards)
+        replay = replay_add(c.replay, agent_view(ctx, ep["z"], ep["priv"], ep["z"][:, :1]), ep["a_b"], ep["a_r"], rewards)
         frames = c.frames + P * T
         if config.schedule == "rounds":
             agent, losses = jax.lax.scan(lambda a, slot: gated_update(a, slot, replay, scale), c.agent,

@@ -82,3 +82,23 @@ def test_robot_offsets_scale_gives_unit_rms_on_the_demo_frames():
     np.testing.assert_allclose(np.sqrt(np.mean(demo[..., [0, 1, 6, 7]] ** 2)), 1.0, rtol=1e-5)  # robot coords
     raw = np.asarray(robot_offsets(z, roles))
     np.testing.assert_allclose(demo * np.sqrt(np.mean(raw[..., [0, 1, 6, 7]] ** 2)), raw, atol=1e-5)
+
+
+def test_object_read_at_the_first_frame_ignores_later_drift_of_the_object_keypoints():
+    """Late in an episode the object's keypoints can be pulled towards the robot covering
+    the object; with the centroid from the episode's first frame the features do not move."""
+    kp = _demos()
+    roles = keypoint_roles(_z(kp))
+    episode = kp[0]  # [T, K, 2]
+    drifted = episode.at[12:, 2:4].add(jnp.array([0.05, 0.03]))  # object keypoints drift late
+    first = lambda e: relational_features(_z(e), roles, _z(e)[..., :1, :])
+    np.testing.assert_allclose(np.asarray(first(drifted)), np.asarray(first(episode)), atol=1e-6)
+    each = relational_features(_z(drifted), roles) - relational_features(_z(episode), roles)
+    assert float(jnp.abs(each[12:]).max()) > 0.02 and float(jnp.abs(each[:12]).max()) < 1e-6
+    # The object standing still, first-frame and per-frame centroids agree.
+    np.testing.assert_allclose(np.asarray(first(episode)), np.asarray(relational_features(_z(episode), roles)),
+                               atol=1e-6)
+    off = robot_offsets(_z(drifted), roles, _z(drifted)[:1])
+    np.testing.assert_allclose(np.asarray(off), np.asarray(robot_offsets(_z(episode), roles)), atol=1e-6)
+    scale = robot_offsets_scale(_z(kp), roles, _z(kp)[:, :1])
+    np.testing.assert_allclose(float(scale), float(robot_offsets_scale(_z(kp), roles)), rtol=1e-6)

@@ -38,6 +38,8 @@ def test_config_errors(peg_env):
         make_train(fns, demos, TrainConfig(observation="state", agent_features="pixels"))
     with pytest.raises(ConfigError, match="needs the keypoint encoder"):
         make_train(fns, demos, TrainConfig(observation="state", agent_features="relational"))
+    with pytest.raises(ConfigError, match="valid: each, first"):
+        make_train(fns, demos, TrainConfig(observation="state", object_frame="last"))
 
 
 def test_action_tiles_keep_the_papers_ratio_to_the_feature_width(peg_env):
