@@ -108,8 +108,9 @@ def save_tree(path: str, tree, meta: dict | None = None) -> None:
     os.rename(tmp, path)
 
 
-def load_tree(path: str, like, expect_meta: dict | None = None):
-    """Restore into the structure of `like`; CheckpointError (files untouched) if corrupt or mismatched."""
+def load_tree(path: str, like, check_meta=None):
+    """Restore into the structure of `like`; CheckpointError (files untouched) if corrupt or mismatched.
+    `check_meta(meta) -> str` names what in the checkpoint's meta does not match this run ("" if nothing)."""
     path = os.path.abspath(path)
     try:
         with open(os.path.join(path, "meta.json")) as f:
@@ -118,9 +119,9 @@ def load_tree(path: str, like, expect_meta: dict | None = None):
     except Exception as e:
         raise CheckpointError(f"checkpoint {path} is unreadable or corrupt ({type(e).__name__}: "
                          f"{str(e).splitlines()[0][:200] if str(e) else ''})") from None
-    for k, v in (expect_meta or {}).items():
-        if meta.get(k) != v:
-            raise CheckpointError(f"checkpoint {path} does not match this run: {k} is {meta.get(k)!r}, expected {v!r}")
+    problem = check_meta(meta) if check_meta else ""
+    if problem:
+        raise CheckpointError(f"checkpoint {path} does not match this run: {problem}")
     ref, treedef = jax.tree.flatten(like)
     if len(raw) != len(ref):
         raise CheckpointError(f"checkpoint {path} has {len(raw)} arrays, this run expects {len(ref)}")

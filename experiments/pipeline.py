@@ -240,11 +240,11 @@ def run_experiment(args, env, demos, eval_placements):
     done_rounds = 0
     latest = os.path.join(ckpt_dir, "latest")
     if args.resume and os.path.exists(latest):
-        carry, m = common.load_tree(latest, carry)
-        diff = config_differences(json.loads(m.get("config", "{}")), record)
-        if diff:
-            raise common.CheckpointError(f"checkpoint {latest} does not match this run: its config differs in "
-                                         f"{sorted(diff)}")
+        def check(m):
+            diff = config_differences(json.loads(m.get("config", "{}")), record)
+            return f"its config differs in {sorted(diff)}" if diff else ""
+
+        carry, m = common.load_tree(latest, carry, check)
         done_rounds = int(json.loads(m["round"]))
         with open(os.path.join(out, "history.json")) as f:
             history = json.load(f)[:done_rounds]
