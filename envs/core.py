@@ -92,7 +92,7 @@ class Env:
 
     def __init__(self, task: Task, *, image_size: int = 84, frame_stack: int = 1,
                  solver_iterations: int = 5, ls_iterations: int = 8, render: bool = True,
-                 shadows: bool = False):
+                 shadows: bool = False, views: tuple | None = None):
         if frame_stack < 1:
             raise ValueError(f"frame_stack must be >= 1, got {frame_stack}")
         self.task = task
@@ -114,6 +114,14 @@ class Env:
         self.mjx_model = mjx.put_model(mj_model)
         self.camera = task.camera
         self.camera_id = renderer.camera_id(self.mjx_model, task.camera)
+        # Cameras side by side in one image: each is rendered at the full image size and
+        # averaged over groups of len(views) columns, so the observation keeps its shape
+        # (and the encoder its cost) and each view its field of view.  A second view
+        # resolves what one camera cannot: motion along its line of sight.
+        self.views = tuple(views) if views else (task.camera,)
+        if self.image_size % len(self.views):
+            raise ValueError(f"image_size {self.image_size} is not divisible by the {len(self.views)} views")
+        self.view_ids = tuple(renderer.camera_id(self.mjx_model, v) for v in self.views)
         self.action_size = task.action_size
         self.episode_length = task.episode_length
         self.guide_mask = np.asarray(task.guide_mask, np.float32)
@@ -128,8 +136,12 @@ class Env:
         """The observation camera's uint8[H, W, 3] image of `data` (kinematics must be current)."""
         if not self.render:
             return jnp.zeros((self.image_size, self.image_size, 3), jnp.uint8)
-        return renderer.render(self.mjx_model, data, self.camera_id, self.image_size, self.image_size,
-                               shadows=self.shadows)
+        size, n = self.image_size, len(self.views)
+        frames = [renderer.render(self.mjx_model, data, cid, size, size, shadows=self.shadows) for cid in self.view_ids]
+        if n == 1:
+            return frames[0]
+        narrow = [f.reshape(size, size // n, n, 3).astype(jnp.float32).mean(2) for f in frames]
+        return jnp.round(jnp.concatenate(narrow, axis=1)).astype(jnp.uint8)
 
     def _refresh(self, data: mjx.Data) -> mjx.Data:
         # mjx.step leaves positions of bodies/cameras from before its last integration.

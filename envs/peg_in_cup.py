@@ -68,6 +68,7 @@ XML = f"""
     <geom name="rail_left" type="box" size="0.02 0.4 0.02" pos="-0.32 0 0.4" rgba="0.3 0.3 0.35 1"/>
     <geom name="rail_right" type="box" size="0.02 0.4 0.02" pos="0.32 0 0.4" rgba="0.3 0.3 0.35 1"/>
     <camera name="front" pos="0 -0.40 0.50" xyaxes="1 0 0 0 0.72 0.69" fovy="34"/>
+    <camera name="side" pos="0.70 0 0.30" xyaxes="0 1 0 -0.30 0 0.954" fovy="28"/>
     <body name="cup" mocap="true" pos="0 0 0">
         <geom name="cup_body" type="cylinder" size="0.027 0.035" pos="0 0 0.035" rgba="0.15 0.45 0.85 1"/>
         <geom name="cup_rim" type="cylinder" size="0.029 0.002" pos="0 0 0.07" rgba="0.95 0.95 0.95 1"/>

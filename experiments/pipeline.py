@@ -93,7 +93,7 @@ def clear_compiled() -> None:
 def program_key(record: dict, env, demos) -> str:
     """What a run's compiled programs depend on: its config, the task's definition, the demos' bytes."""
     h = hashlib.sha1(json.dumps(record, sort_keys=True).encode())
-    h.update(repr((env.task, env.image_size, env.frame_stack, env.render)).encode())
+    h.update(repr((env.task, env.image_size, env.frame_stack, env.render, env.shadows, env.views)).encode())
     h.update(np.ascontiguousarray(demos.pixels).tobytes())
     h.update(np.ascontiguousarray(demos.actions).tobytes())
     return h.hexdigest()
@@ -123,7 +123,7 @@ def build_config(args, env) -> TrainConfig:
                        frames=args.frames, **bc, **ot, **agent,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
                        seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,
-                       privileged=args.privileged,
+                       privileged=args.privileged, views=len(env.views),
                        ddpg=ddpg_defaults(env.name).replace(batch_size=args.ddpg_batch,
                                                             **({"hidden": args.ddpg_hidden} if args.ddpg_hidden else {})))
 

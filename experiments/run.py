@@ -47,6 +47,9 @@ def parse_args(argv=None):
     p.add_argument("--object-frame", default=None, choices=OBJECT_FRAMES,
                    help="where the relational views read the placed object's keypoints: each frame, or "
                         "the episode's first, with the robot at home (default: per task)")
+    p.add_argument("--views", default=None,
+                   help="comma list of the scene's cameras drawn side by side in each observation "
+                        "(e.g. front,side for peg-in-cup; default: the task's one camera)")
     p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
                    help="state: the env's privileged state features in place of the BC encoder "
                         "(a perception-free diagnostic: no phase 1, no reward check, nothing rendered)")
@@ -153,7 +156,10 @@ def main(argv=None):
         fail(f"--resume: nothing to resume in {out!r}")
 
     import envs
-    env = envs.make(args.task)
+    try:
+        env = envs.make(args.task, **({"views": tuple(v for v in args.views.split(",") if v)} if args.views else {}))
+    except ValueError as e:
+        fail(str(e))
     eval_placements = None if args.eval_placements is None else load_placements(args.eval_placements, env)
 
     from experiments import common

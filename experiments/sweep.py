@@ -54,10 +54,11 @@ def main(argv=None):
                    help="state: privileged features in place of the encoder (no phase 1), to tell "
                         "an RL-loop limit from a perception limit")
     p.add_argument("--privileged", default="", help="comma list: agent, base (see experiments.run --help)")
+    p.add_argument("--views", default=None, help="comma list of cameras side by side (see experiments.run --help)")
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
     p.add_argument("overrides", nargs="*", help="field=value or ddpg.field=value")
     args = p.parse_args(argv)
-    env = envs.make(args.task)
+    env = envs.make(args.task, **({"views": tuple(args.views.split(","))} if args.views else {}))
     demos = common.get_demos(env)
     seeds = [int(s) for s in args.seeds.split(",") if s]
     ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}
@@ -71,6 +72,7 @@ def main(argv=None):
                                         *(top_over.pop(k, None) for k in ("agent_features", "object_frame"))))
     cfg = TrainConfig(method="fish", base=env.task.base_policy, reward=args.reward, frames=args.frames,
                       observation=args.observation, privileged=tuple(x for x in args.privileged.split(",") if x),
+                      views=len(env.views),
                       **recipe,
                       ddpg=pipeline.ddpg_defaults(env.name).replace(**ddpg_over)).replace(**top_over)
     fns, train_demos = common.train_inputs(env, demos, cfg)
@@ -108,6 +110,7 @@ def main(argv=None):
                                        "play": cfg.play_episodes, "filters": cfg.encoder_filters},
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
                                 "agent": cfg.agent_features, "object_frame": cfg.object_frame,
+                                **({"views": list(env.views)} if len(env.views) > 1 else {}),
                                 "privileged": list(cfg.privileged),
                                 "final": final.tolist(), "last3": float(last3),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")

@@ -41,7 +41,9 @@ __all__ = ["KeypointRoles", "keypoint_roles", "relational_features", "robot_offs
 
 class KeypointRoles(NamedTuple):
     robot: jax.Array  # [K], sums to 1
-    object: jax.Array  # [K], sums to 1
+    object: jax.Array  # [K], sums to 1 within each view
+    # [K] int, the camera view (0 .. views-1, left to right) each keypoint lies in; None: one view
+    view: jax.Array | None = None
 
 
 def _keypoints(z):
@@ -55,24 +57,42 @@ def _flat(kp):
     return jnp.concatenate([kp[..., 0], kp[..., 1]], -1)
 
 
-def keypoint_roles(demo_feats: jax.Array, object_tolerance: float = 0.1) -> KeypointRoles:
+def keypoint_roles(demo_feats: jax.Array, object_tolerance: float = 0.1, views: int = 1) -> KeypointRoles:
     """Robot and object weights per keypoint from demo features [N >= 2, T, 2K] (module doc);
-    `object_tolerance` is the largest mismatch (relative) that still counts as the object."""
+    `object_tolerance` is the largest mismatch (relative) that still counts as the object;
+    `views`: camera views side by side in the image (static)."""
     if demo_feats.ndim != 3 or demo_feats.shape[0] < 2 or demo_feats.shape[-1] % 2:
         raise ValueError(f"keypoint_roles needs [N >= 2 demos, T, 2K] features, got {demo_feats.shape}")
+    if not (isinstance(views, int) and views >= 1):
+        raise ValueError(f"views must be a positive int, got {views!r}")
     kp = _keypoints(demo_feats)  # [N, T, K, 2]
     motion = jnp.linalg.norm(kp.std(1), axis=-1).mean(0)
     placement = jnp.linalg.norm(kp[:, 0].std(0), axis=-1)
     robot = jnp.maximum(motion - placement, 0.0)
     robot = robot / jnp.maximum(robot.sum(), 1e-8)
-    goal = jnp.einsum("nkd,k->nd", kp[:, -1], robot)
-    goal = goal - goal.mean(0)
     displaced = kp - kp.mean(0)
-    mismatch = ((displaced - goal[:, None, None]) ** 2).sum(-1).mean((0, 1)) / jnp.maximum(
-        (goal ** 2).sum(-1).mean(), 1e-8)
+    if views == 1:
+        goal = jnp.einsum("nkd,k->nd", kp[:, -1], robot)
+        goal = goal - goal.mean(0)
+        mismatch = ((displaced - goal[:, None, None]) ** 2).sum(-1).mean((0, 1)) / jnp.maximum(
+            (goal ** 2).sum(-1).mean(), 1e-8)
+        obj = jnp.maximum(1.0 - mismatch / object_tolerance, 0.0)
+        obj = jnp.where(obj.sum() > 0, obj, jax.nn.one_hot(jnp.argmin(mismatch), obj.shape[0]))
+        return KeypointRoles(robot, obj / obj.sum(), None)
+    # x in [-1, 1] spans the whole image; view v covers [-1 + 2v/views, -1 + 2(v+1)/views)
+    view = jnp.clip(jnp.floor((kp[..., 0].mean((0, 1)) + 1.0) * views / 2.0), 0, views - 1).astype(jnp.int32)
+    same = (view[:, None] == view[None, :]).astype(jnp.float32)
+    in_view = same * robot[None, :]  # row k: the robot weights of k's view
+    in_view = in_view / jnp.maximum(in_view.sum(1, keepdims=True), 1e-8)
+    goal = jnp.einsum("njd,kj->nkd", kp[:, -1], in_view)  # [N, K, 2]: k's view's robot centroid
+    goal = goal - goal.mean(0)
+    mismatch = ((displaced - goal[:, None]) ** 2).sum(-1).mean((0, 1)) / jnp.maximum(
+        (goal ** 2).sum(-1).mean(0), 1e-8)
     obj = jnp.maximum(1.0 - mismatch / object_tolerance, 0.0)
-    obj = jnp.where(obj.sum() > 0, obj, jax.nn.one_hot(jnp.argmin(mismatch), obj.shape[0]))
-    return KeypointRoles(robot, obj / obj.sum())
+    # per view: the keypoints within tolerance, else that view's best match alone
+    best = mismatch <= jnp.where(same > 0, mismatch[None, :], jnp.inf).min(1)
+    obj = jnp.where(same @ obj > 0, obj, best.astype(jnp.float32))
+    return KeypointRoles(robot, obj / jnp.maximum(same @ obj, 1e-8), view)
 
 
 def _object_offsets(z, roles, object_z=None):
@@ -80,7 +100,10 @@ def _object_offsets(z, roles, object_z=None):
     centroid, read off `object_z` (broadcast against z) when given, else off z itself."""
     kp = _keypoints(z)
     ref = kp if object_z is None else _keypoints(object_z)
-    return kp - jnp.einsum("...kd,k->...d", ref, roles.object)[..., None, :]
+    if roles.view is None:
+        return kp - jnp.einsum("...kd,k->...d", ref, roles.object)[..., None, :]
+    same = (roles.view[:, None] == roles.view[None, :]).astype(jnp.float32)  # [K, K]
+    return kp - jnp.einsum("...jd,kj->...kd", ref, same * roles.object[None, :])
 
 
 def relational_features(z: jax.Array, roles: KeypointRoles, object_z: jax.Array | None = None) -> jax.Array:

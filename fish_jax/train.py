@@ -47,7 +47,7 @@ def make_ot_view(demo_feats, config: "TrainConfig") -> Callable:
     keypoint features (roles from the demo features [N, T, D]); the same view applies to
     rollout and demo features."""
     if config.ot_features == "relational":
-        roles = keypoint_roles(demo_feats)
+        roles = keypoint_roles(demo_feats, views=config.views)
         if config.object_frame == "first":  # the object's keypoints as the episode's first frame shows them
             return lambda z: relational_features(z, roles, z[..., :1, :])
         return lambda z: relational_features(z, roles)
@@ -114,6 +114,9 @@ class TrainConfig:
     # object (the object stands still; later frames' object keypoints drift towards the
     # robot as it covers the object).
     object_frame: str = struct.field(pytree_node=False, default="each")
+    # Camera views side by side in each image (the env's `len(views)`): the relational views
+    # pair each keypoint with the object keypoints of its own view (fish_jax.relational).
+    views: int = struct.field(pytree_node=False, default=1)
     # "pixels": features from the BC encoder; "state": the env's `obs` already returns
     # privileged features, used as z as they are (a perception-free diagnostic; no phase 1).
     observation: str = struct.field(pytree_node=False, default="pixels")
@@ -185,6 +188,10 @@ class Program(NamedTuple):
     rounds: Callable  # (carry, context, n, start=0) -> (carry, metrics stacked over n rounds)
     evaluate: Callable  # (context, actor_params | None, placements, with_frames=False) -> dict
     train: Callable  # rng -> (final carry, metrics)
+    # (context, actor_params | None, placements, rng | None, with_frames=False) -> episode dict
+    # (z, a_b, a_r, dense, success, ...); rng None: deterministic, else exploration noise
+    rollout: Callable
+    rewards: Callable  # (context, episode dict) -> per-step rewards [P, T] (OT or oracle, unscaled)
 
 
 def base_kind_of(config: TrainConfig) -> str:
@@ -240,6 +247,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
             isinstance(i, int) and 0 <= i < config.feature_dim for i in config.ot_dims)):
         raise ConfigError(f"ot_dims must be a non-empty tuple of feature indices in [0, {config.feature_dim}), "
                           f"got {config.ot_dims!r}")
+    if not (isinstance(config.views, int) and config.views >= 1):
+        raise ConfigError(f"views must be a positive int (camera views per image), got {config.views!r}")
     if config.object_frame not in OBJECT_FRAMES:
         raise ConfigError(f"unknown object_frame {config.object_frame!r}; valid: {', '.join(OBJECT_FRAMES)}")
     if config.ot_features not in OT_FEATURES:
@@ -302,7 +311,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                                                  demo_actions)
         ctx = {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
         if config.agent_features == "relational":  # read off the demos once, not per step
-            roles = keypoint_roles(demo_feats)
+            roles = keypoint_roles(demo_feats, views=config.views)
             first = demo_feats[:, :1] if config.object_frame == "first" else None
             ctx["agent_view"] = (roles, robot_offsets_scale(demo_feats, roles, first))
         return ctx
@@ -488,4 +497,6 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         carry, metrics = rounds(carry, ctx, config.rounds)
         return carry, {"bc_losses": bc_losses, "base_eval_success": base_eval["success"], "rounds": metrics}
 
-    return Program(pretrain, init, rounds, evaluate, train)
+    return Program(pretrain, init, rounds, evaluate, train,
+                   lambda ctx, actor, placements, rng, with_frames=False: rollout(ctx, actor, placements, rng, with_frames),
+                   episode_rewards)

@@ -138,6 +138,23 @@ def test_frame_stack():
     np.testing.assert_array_equal(np.asarray(s1.obs[..., :6]), np.asarray(s0.obs[..., 3:]))
 
 
+def test_views_side_by_side_keep_the_image_shape():
+    env = envs.make("peg_in_cup", views=("front", "side"), image_size=32)
+    assert env.views == ("front", "side") and env.camera == "front"
+    s = jax.jit(env.reset)(jax.random.PRNGKey(0), env.eval_placements[0])
+    assert s.obs.shape == (32, 32, 3) and s.obs.dtype == jnp.uint8
+    from envs import render as R
+    draw = jax.jit(lambda d: [R.render(env.mjx_model, d, c, 32, 32) for c in ("front", "side")])
+    front, side = (np.asarray(x, np.float32) for x in draw(s.data))
+    halves = [np.round(f.reshape(32, 16, 2, 3).mean(2)) for f in (front, side)]  # column pairs averaged
+    np.testing.assert_array_equal(np.asarray(s.obs), np.concatenate(halves, 1).astype(np.uint8))
+    assert not np.array_equal(halves[0], halves[1])
+    with pytest.raises(ValueError, match="not found"):
+        envs.make("peg_in_cup", views=("front", "nope"))
+    with pytest.raises(ValueError, match="divisible"):
+        envs.make("peg_in_cup", views=("front", "side", "front"), image_size=32)
+
+
 def test_render_false_keeps_physics_and_blanks_pixels(peg_env, jitted):
     blind = envs.make("peg_in_cup", render=False)
     reset, step = jitted

@@ -102,3 +102,36 @@ def test_object_read_at_the_first_frame_ignores_later_drift_of_the_object_keypoi
     np.testing.assert_allclose(np.asarray(off), np.asarray(robot_offsets(_z(episode), roles)), atol=1e-6)
     scale = robot_offsets_scale(_z(kp), roles, _z(kp)[:, :1])
     np.testing.assert_allclose(float(scale), float(robot_offsets_scale(_z(kp), roles)), rtol=1e-6)
+
+
+def _two_view_demos(n=3, t=21):
+    """The scene of `_demos` seen by two cameras side by side: view 0 (x < 0) holds robot
+    keypoint 0 and object keypoint 1, view 1 (x >= 0) robot keypoint 2, object keypoint 3
+    and a background keypoint 4.  The object's place maps differently into each view, as
+    a second camera's would."""
+    rng = np.random.default_rng(1)
+    obj = rng.uniform(-1, 1, (n, 2))
+    frac = np.linspace(0, 1, t)[None, :, None]
+    cup0 = np.stack([-0.5 + 0.2 * obj[:, 0], 0.3 * obj[:, 1]], -1)[:, None]  # [n, 1, 2]
+    cup1 = np.stack([0.5 + 0.2 * obj[:, 1], 0.2 * obj[:, 0]], -1)[:, None]
+    home0, home1 = np.array([-0.5, -0.8]), np.array([0.5, -0.8])
+    kp = np.stack([np.broadcast_to(home0 + frac * (cup0 - home0), (n, t, 2)), np.broadcast_to(cup0, (n, t, 2)),
+                   np.broadcast_to(home1 + frac * (cup1 - home1), (n, t, 2)), np.broadcast_to(cup1, (n, t, 2)),
+                   np.broadcast_to(np.array([0.8, 0.8]), (n, t, 2))], 2)
+    return jnp.asarray(kp, jnp.float32)
+
+
+def test_two_views_pair_each_keypoint_with_its_own_views_object():
+    kp = _two_view_demos()
+    roles = keypoint_roles(_z(kp), views=2)
+    np.testing.assert_array_equal(np.asarray(roles.view), [0, 0, 1, 1, 1])
+    np.testing.assert_allclose(np.asarray(roles.object), [0, 1, 0, 1, 0], atol=1e-6)  # sums to 1 per view
+    assert np.asarray(roles.robot)[[0, 2]].min() > 0.3 and np.asarray(roles.robot)[[1, 3, 4]].max() < 1e-6
+    off = np.asarray(robot_offsets(_z(kp), roles)).reshape(kp.shape[:2] + (2, 5)).transpose(0, 1, 3, 2)
+    np.testing.assert_allclose(off[:, -1], 0.0, atol=1e-6)  # each robot keypoint ends on its view's object
+    np.testing.assert_allclose(off[:, 0, 2], np.asarray(np.array([0.5, -0.8]) - kp[:, 0, 3]), atol=1e-6)
+    # one view's rule would measure keypoint 2 from a centroid that mixes both views' objects
+    single = keypoint_roles(_z(kp))
+    assert single.view is None
+    with pytest.raises(ValueError, match="views"):
+        keypoint_roles(_z(kp), views=0)
