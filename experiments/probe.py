@@ -56,9 +56,10 @@ def main(argv=None):
     p.add_argument("--encoder-filters", type=int, default=None, help="conv filters per layer (default 32)")
     p.add_argument("--play-episodes", type=int, default=None, help="default: the task's recipe")
     p.add_argument("--shadows", action="store_true", help="render the lights' shadows (demos and BC remade)")
+    p.add_argument("--views", default=None, help="comma list of cameras side by side, e.g. front,side")
     p.add_argument("--episodes", type=int, default=200)
     args = p.parse_args(argv)
-    env = envs.make("peg_in_cup", shadows=args.shadows)
+    env = envs.make("peg_in_cup", shadows=args.shadows, **({"views": tuple(args.views.split(","))} if args.views else {}))
     demos = common.get_demos(env)
     fns = common.env_fns(env)
     cfg = TrainConfig(**pipeline.bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux,

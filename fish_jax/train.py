@@ -335,7 +335,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
 
     def rollout(ctx, actor_params, placements, rng, with_frames=False, learner=None):
         """P episodes in parallel -> dict of z [P,T+1,D], priv [P,T+1,F] (F = 0 unless
-        `privileged`), a_b [P,T+1,A], a_r [P,T,A], ...
+        `privileged`), a_b [P,T+1,A], a_r [P,T,A], success [P], final_state (env states), ...
 
         `learner` = (state, learn_step) runs state = learn_step(state, t) after every env
         step and acts with the latest actor, state[0].actor (the interleaved schedule); the
@@ -384,7 +384,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         frames = jnp.concatenate([obs0[:, None], tr(obs)], 1) if with_frames else None
         return {"z": with_last(zs, z_last), "priv": with_last(privs, priv_last),
                 "a_b": with_last(a_bs, a_b_last), "a_r": tr(a_rs), "dense": tr(dense),
-                "success": jax.vmap(env_fns.success)(states).astype(jnp.float32),
+                "success": jax.vmap(env_fns.success)(states).astype(jnp.float32), "final_state": states,
                 **({"frames": frames} if with_frames else {}), **({"agent": agent} if learner is not None else {})}
 
     def episode_rewards(ctx, ep):
