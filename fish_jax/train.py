@@ -42,15 +42,19 @@ PRIVILEGED = ("agent", "base")
 PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
 
 
+def object_reference(config: "TrainConfig", first_z):
+    """Where the relational views read the placed object: the episode's first frame's z
+    (`first_z`, broadcast against the frames') with object_frame="first", else None (each frame)."""
+    return first_z if config.object_frame == "first" else None
+
+
 def make_ot_view(demo_feats, config: "TrainConfig") -> Callable:
     """What the OT reward compares, as `config` says: z -> z, z[..., ot_dims], or relational
     keypoint features (roles from the demo features [N, T, D]); the same view applies to
     rollout and demo features."""
     if config.ot_features == "relational":
         roles = keypoint_roles(demo_feats, views=config.views)
-        if config.object_frame == "first":  # the object's keypoints as the episode's first frame shows them
-            return lambda z: relational_features(z, roles, z[..., :1, :])
-        return lambda z: relational_features(z, roles)
+        return lambda z: relational_features(z, roles, object_reference(config, z[..., :1, :]))
     if config.ot_dims is not None:
         idx = np.asarray(config.ot_dims)
         return lambda z: z[..., idx]
@@ -261,6 +265,9 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"unknown agent features {config.agent_features!r}; valid: {', '.join(AGENT_FEATURES)}")
     if config.agent_features != "z" and (config.observation != "pixels" or config.encoder != "keypoints"):
         raise ConfigError(f"agent_features={config.agent_features!r} needs the keypoint encoder")
+    if config.object_frame != "each" and "relational" not in (config.ot_features, config.agent_features):
+        raise ConfigError(f"object_frame={config.object_frame!r} applies to the relational views only: "
+                          f"set ot_features or agent_features to 'relational'")
     privileged = tuple(config.privileged)
     if any(p not in PRIVILEGED for p in privileged) or len(set(privileged)) != len(privileged):
         raise ConfigError(f"privileged must list distinct parts, got {privileged!r}; valid: {', '.join(PRIVILEGED)}")
@@ -312,8 +319,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         ctx = {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
         if config.agent_features == "relational":  # read off the demos once, not per step
             roles = keypoint_roles(demo_feats, views=config.views)
-            first = demo_feats[:, :1] if config.object_frame == "first" else None
-            ctx["agent_view"] = (roles, robot_offsets_scale(demo_feats, roles, first))
+            ctx["agent_view"] = (roles, robot_offsets_scale(demo_feats, roles, object_reference(config, demo_feats[:, :1])))
         return ctx
 
     def agent_view(ctx, z, priv, z_first):
@@ -324,7 +330,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         if config.agent_features == "z":
             return z
         roles, scale = ctx["agent_view"]
-        return robot_offsets(z, roles, z_first if config.object_frame == "first" else None) / scale
+        return robot_offsets(z, roles, object_reference(config, z_first)) / scale
 
     def base_action(ctx, z, t, demo_idx):
         if base_kind == "vinn":

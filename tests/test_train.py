@@ -40,6 +40,10 @@ def test_config_errors(peg_env):
         make_train(fns, demos, TrainConfig(observation="state", agent_features="relational"))
     with pytest.raises(ConfigError, match="valid: each, first"):
         make_train(fns, demos, TrainConfig(observation="state", object_frame="last"))
+    with pytest.raises(ConfigError, match="relational views only"):
+        make_train(fns, demos, TrainConfig(observation="state", object_frame="first"))
+    with pytest.raises(ConfigError, match="views must be a positive int"):
+        make_train(fns, demos, TrainConfig(observation="state", views=0))
 
 
 def test_action_tiles_keep_the_papers_ratio_to_the_feature_width(peg_env):
