@@ -9,7 +9,7 @@ from envs.peg_in_cup import PegInCup
 _TASKS = {"peg_in_cup": PegInCup}
 TASKS = tuple(_TASKS)
 
-_ENV_KEYS = {"image_size", "frame_stack", "solver_iterations", "ls_iterations", "render", "shadows", "views"}
+_ENV_KEYS = {"image_size", "frame_stack", "solver_iterations", "ls_iterations", "render", "shadows", "views", "full_width_views"}
 
 
 def make(name: str, **overrides) -> Env:

@@ -92,7 +92,7 @@ class Env:
 
     def __init__(self, task: Task, *, image_size: int = 84, frame_stack: int = 1,
                  solver_iterations: int = 5, ls_iterations: int = 8, render: bool = True,
-                 shadows: bool = False, views: tuple | None = None):
+                 shadows: bool = False, views: tuple | None = None, full_width_views: bool = False):
         if frame_stack < 1:
             raise ValueError(f"frame_stack must be >= 1, got {frame_stack}")
         self.task = task
@@ -117,9 +117,11 @@ class Env:
         # Cameras side by side in one image: each is rendered at the full image size and
         # averaged over groups of len(views) columns, so the observation keeps its shape
         # (and the encoder its cost) and each view its field of view.  A second view
-        # resolves what one camera cannot: motion along its line of sight.
+        # resolves what one camera cannot: motion along its line of sight.  With
+        # `full_width_views` each keeps all its columns (the image is len(views) times wider).
         self.views = tuple(views) if views else (task.camera,)
-        if self.image_size % len(self.views):
+        self.full_width_views = bool(full_width_views) and len(self.views) > 1
+        if self.image_size % len(self.views) and not self.full_width_views:
             raise ValueError(f"image_size {self.image_size} is not divisible by the {len(self.views)} views")
         self.view_ids = tuple(renderer.camera_id(self.mjx_model, v) for v in self.views)
         self.action_size = task.action_size
@@ -129,17 +131,20 @@ class Env:
         self.eval_placements = validate_placements(task, task.eval_placements, what="eval placements")
         self.placement_low = np.asarray(task.placement_low, np.float32)
         self.placement_high = np.asarray(task.placement_high, np.float32)
-        self.obs_shape = (self.image_size, self.image_size, 3 * self.frame_stack)
+        width = self.image_size * (len(self.views) if self.full_width_views else 1)
+        self.obs_shape = (self.image_size, width, 3 * self.frame_stack)
 
     # -- pure functions -------------------------------------------------------------
     def render_frame(self, data: mjx.Data) -> jax.Array:
         """The observation camera's uint8[H, W, 3] image of `data` (kinematics must be current)."""
         if not self.render:
-            return jnp.zeros((self.image_size, self.image_size, 3), jnp.uint8)
+            return jnp.zeros(self.obs_shape[:2] + (3,), jnp.uint8)
         size, n = self.image_size, len(self.views)
         frames = [renderer.render(self.mjx_model, data, cid, size, size, shadows=self.shadows) for cid in self.view_ids]
         if n == 1:
             return frames[0]
+        if self.full_width_views:
+            return jnp.concatenate(frames, axis=1)
         narrow = [f.reshape(size, size // n, n, 3).astype(jnp.float32).mean(2) for f in frames]
         return jnp.round(jnp.concatenate(narrow, axis=1)).astype(jnp.uint8)
 

@@ -51,7 +51,8 @@ def state_observation(env: Env, demos) -> tuple[EnvFns, Demos]:
 def demos_cache_path(env: Env, cache_dir: str = DEFAULT_CACHE) -> str:
     """Where `get_demos` caches the scripted demos, keyed by the task's full definition."""
     scene = hashlib.sha1(repr((env.task, env.image_size, env.frame_stack, env.shadows)
-                                       + ((env.views,) if len(env.views) > 1 else ())).encode()).hexdigest()[:10]
+                                       + ((env.views,) if len(env.views) > 1 else ())
+                                       + (('full',) if env.full_width_views else ())).encode()).hexdigest()[:10]
     return os.path.join(cache_dir, env.name, f"demos_{env.image_size}px_fs{env.frame_stack}_{scene}.npz")
 
 

@@ -93,7 +93,7 @@ def clear_compiled() -> None:
 def program_key(record: dict, env, demos) -> str:
     """What a run's compiled programs depend on: its config, the task's definition, the demos' bytes."""
     h = hashlib.sha1(json.dumps(record, sort_keys=True).encode())
-    h.update(repr((env.task, env.image_size, env.frame_stack, env.render, env.shadows, env.views)).encode())
+    h.update(repr((env.task, env.image_size, env.frame_stack, env.render, env.shadows, env.views, env.full_width_views)).encode())
     h.update(np.ascontiguousarray(demos.pixels).tobytes())
     h.update(np.ascontiguousarray(demos.actions).tobytes())
     return h.hexdigest()

@@ -55,10 +55,12 @@ def main(argv=None):
                         "an RL-loop limit from a perception limit")
     p.add_argument("--privileged", default="", help="comma list: agent, base (see experiments.run --help)")
     p.add_argument("--views", default=None, help="comma list of cameras side by side (see experiments.run --help)")
+    p.add_argument("--full-width-views", action="store_true", help="each view at the full image width")
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
     p.add_argument("overrides", nargs="*", help="field=value or ddpg.field=value")
     args = p.parse_args(argv)
-    env = envs.make(args.task, **({"views": tuple(args.views.split(","))} if args.views else {}))
+    env = envs.make(args.task, **({"views": tuple(args.views.split(",")), "full_width_views": args.full_width_views}
+                                  if args.views else {}))
     demos = common.get_demos(env)
     seeds = [int(s) for s in args.seeds.split(",") if s]
     ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}
@@ -110,7 +112,8 @@ def main(argv=None):
                                        "play": cfg.play_episodes, "filters": cfg.encoder_filters},
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
                                 "agent": cfg.agent_features, "object_frame": cfg.object_frame,
-                                **({"views": list(env.views)} if len(env.views) > 1 else {}),
+                                **({"views": list(env.views), "full_width": env.full_width_views}
+                                   if len(env.views) > 1 else {}),
                                 "privileged": list(cfg.privileged),
                                 "final": final.tolist(), "last3": float(last3),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")

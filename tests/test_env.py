@@ -149,6 +149,10 @@ def test_views_side_by_side_keep_the_image_shape():
     halves = [np.round(f.reshape(32, 16, 2, 3).mean(2)) for f in (front, side)]  # column pairs averaged
     np.testing.assert_array_equal(np.asarray(s.obs), np.concatenate(halves, 1).astype(np.uint8))
     assert not np.array_equal(halves[0], halves[1])
+    wide = envs.make("peg_in_cup", views=("front", "side"), image_size=32, full_width_views=True)
+    w = jax.jit(wide.reset)(jax.random.PRNGKey(0), env.eval_placements[0])
+    assert w.obs.shape == wide.obs_shape == (32, 64, 3)
+    np.testing.assert_array_equal(np.asarray(w.obs), np.concatenate([front, side], 1).astype(np.uint8))
     with pytest.raises(ValueError, match="not found"):
         envs.make("peg_in_cup", views=("front", "nope"))
     with pytest.raises(ValueError, match="divisible"):
