@@ -46,6 +46,9 @@ class Task:
     demo_placements: np.ndarray
     eval_placements: np.ndarray
     base_policy: str  # default FISH base: "vinn" | "openloop"
+    # (name, "<camera .../>") pairs put into the scene only when a view asks for them, so
+    # the default scene (and every number computed on it) stays as it was
+    extra_cameras: tuple = ()
 
     def apply_placement(self, mj_model, mjx_model, data: mjx.Data, placement) -> mjx.Data:
         raise NotImplementedError
@@ -106,7 +109,12 @@ class Env:
         # cue for a single external camera).  Off by default: session 10's probe found
         # the BC encoder no better at locating the peg with them (ARCHITECTURE.md).
         self.shadows = bool(shadows)
-        mj_model = mujoco.MjModel.from_xml_string(task.xml)
+        self.views = tuple(views) if views else (task.camera,)
+        xml = task.xml
+        for name, camera_xml in task.extra_cameras:
+            if name in self.views:
+                xml = xml.replace("<worldbody>", "<worldbody>\n    " + camera_xml, 1)
+        mj_model = mujoco.MjModel.from_xml_string(xml)
         mj_model.opt.iterations = solver_iterations
         mj_model.opt.ls_iterations = ls_iterations
         mj_model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
@@ -119,7 +127,6 @@ class Env:
         # (and the encoder its cost) and each view its field of view.  A second view
         # resolves what one camera cannot: motion along its line of sight.  With
         # `full_width_views` each keeps all its columns (the image is len(views) times wider).
-        self.views = tuple(views) if views else (task.camera,)
         self.full_width_views = bool(full_width_views) and len(self.views) > 1
         if self.image_size % len(self.views) and not self.full_width_views:
             raise ValueError(f"image_size {self.image_size} is not divisible by the {len(self.views)} views")

@@ -68,7 +68,6 @@ XML = f"""
     <geom name="rail_left" type="box" size="0.02 0.4 0.02" pos="-0.32 0 0.4" rgba="0.3 0.3 0.35 1"/>
     <geom name="rail_right" type="box" size="0.02 0.4 0.02" pos="0.32 0 0.4" rgba="0.3 0.3 0.35 1"/>
     <camera name="front" pos="0 -0.40 0.50" xyaxes="1 0 0 0 0.72 0.69" fovy="34"/>
-    <camera name="side" pos="0.70 0 0.30" xyaxes="0 1 0 -0.30 0 0.954" fovy="28"/>
     <body name="cup" mocap="true" pos="0 0 0">
         <geom name="cup_body" type="cylinder" size="0.027 0.035" pos="0 0 0.035" rgba="0.15 0.45 0.85 1"/>
         <geom name="cup_rim" type="cylinder" size="0.029 0.002" pos="0 0 0.07" rgba="0.95 0.95 0.95 1"/>
@@ -105,6 +104,10 @@ XML = f"""
 </mujoco>
 """
 
+# A second camera for `envs.make("peg_in_cup", views=("front", "side"))`: looking along
+# -x, 17 degrees down, so the cup's and the tip's y run across its image.
+SIDE_CAMERA = '<camera name="side" pos="0.70 0 0.30" xyaxes="0 1 0 -0.30 0 0.954" fovy="28"/>'
+
 DEMO_PLACEMENTS = np.array([[-0.045, -0.04], [0.045, -0.035], [0.0, 0.05]])
 # Ten fixed evaluation placements spread over the region (a jittered 4x3 grid minus
 # two cells), none within 2 cm of a demo placement.
@@ -133,6 +136,7 @@ class PegInCup(Task):
     demo_placements: np.ndarray = dataclasses.field(default_factory=lambda: DEMO_PLACEMENTS.copy())
     eval_placements: np.ndarray = dataclasses.field(default_factory=lambda: EVAL_PLACEMENTS.copy())
     base_policy: str = "vinn"
+    extra_cameras: tuple = (("side", SIDE_CAMERA),)
     step_size: float = STEP_SIZE
 
     def apply_placement(self, mj_model, mjx_model, data, placement):
