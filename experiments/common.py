@@ -24,6 +24,13 @@ def env_fns(env: Env) -> EnvFns:
                   action_size=env.action_size, guide_mask=env.guide_mask, state_features=env.state_features)
 
 
+def view_overrides(views: str | None, full_width: bool = False) -> dict:
+    """`envs.make` overrides for a CLI's `--views` comma list (e.g. "front,side"); {} if not given."""
+    if not views:
+        return {}
+    return {"views": tuple(v for v in views.split(",") if v), "full_width_views": full_width}
+
+
 def train_inputs(env: Env, demos, cfg) -> tuple[EnvFns, Demos]:
     """The EnvFns and Demos `make_train` needs for `cfg`: pixels, the state diagnostic's
     privileged twin, or pixels plus the demos' state features for a privileged base."""

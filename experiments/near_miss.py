@@ -84,7 +84,7 @@ def main(argv=None):
     p.add_argument("--views", default=None, help="comma list of cameras side by side, e.g. front,side")
     args = p.parse_args(argv)
 
-    env = envs.make("peg_in_cup", **({"views": tuple(args.views.split(","))} if args.views else {}))
+    env = envs.make("peg_in_cup", **common.view_overrides(args.views))
     demos = common.get_demos(env)
     fns = common.env_fns(env)
     cfg = TrainConfig(**pipeline.bc_recipe(env.name, filters=args.encoder_filters),

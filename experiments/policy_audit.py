@@ -82,7 +82,7 @@ def main(argv=None):
     names = {f.name for f in dataclasses.fields(TrainConfig)} - {"ddpg"}
     cfg = TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in record.items() if k in names},
                       ddpg=DDPGConfig(**record["ddpg"]))
-    env = envs.make("peg_in_cup", **({"views": tuple(args.views.split(","))} if args.views else {}))
+    env = envs.make("peg_in_cup", **common.view_overrides(args.views))
     demos = common.get_demos(env, None, args.cache_dir or common.DEFAULT_CACHE)
     if common.demos_digest(demos) != record["demos"] or len(env.views) != cfg.views:
         raise SystemExit(f"error: {args.run} was made with other demos or views (pass its --views)")

@@ -59,7 +59,7 @@ def main(argv=None):
     p.add_argument("--views", default=None, help="comma list of cameras side by side, e.g. front,side")
     p.add_argument("--episodes", type=int, default=200)
     args = p.parse_args(argv)
-    env = envs.make("peg_in_cup", shadows=args.shadows, **({"views": tuple(args.views.split(","))} if args.views else {}))
+    env = envs.make("peg_in_cup", shadows=args.shadows, **common.view_overrides(args.views))
     demos = common.get_demos(env)
     fns = common.env_fns(env)
     cfg = TrainConfig(**pipeline.bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux,

@@ -156,13 +156,13 @@ def main(argv=None):
         fail(f"--resume: nothing to resume in {out!r}")
 
     import envs
+    from experiments import common
     try:
-        env = envs.make(args.task, **({"views": tuple(v for v in args.views.split(",") if v)} if args.views else {}))
+        env = envs.make(args.task, **common.view_overrides(args.views))
     except ValueError as e:
         fail(str(e))
     eval_placements = None if args.eval_placements is None else load_placements(args.eval_placements, env)
 
-    from experiments import common
     try:
         demos = common.get_demos(env, args.demos, args.cache_dir or common.DEFAULT_CACHE)
     except ValueError as e:

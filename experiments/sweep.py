@@ -59,8 +59,7 @@ def main(argv=None):
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
     p.add_argument("overrides", nargs="*", help="field=value or ddpg.field=value")
     args = p.parse_args(argv)
-    env = envs.make(args.task, **({"views": tuple(args.views.split(",")), "full_width_views": args.full_width_views}
-                                  if args.views else {}))
+    env = envs.make(args.task, **common.view_overrides(args.views, args.full_width_views))
     demos = common.get_demos(env)
     seeds = [int(s) for s in args.seeds.split(",") if s]
     ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}

@@ -130,7 +130,7 @@ def test_two_views_pair_each_keypoint_with_its_own_views_object():
     off = np.asarray(robot_offsets(_z(kp), roles)).reshape(kp.shape[:2] + (2, 5)).transpose(0, 1, 3, 2)
     np.testing.assert_allclose(off[:, -1], 0.0, atol=1e-6)  # each robot keypoint ends on its view's object
     np.testing.assert_allclose(off[:, 0, 2], np.asarray(np.array([0.5, -0.8]) - kp[:, 0, 3]), atol=1e-6)
-    # one view's rule would measure keypoint 2 from a centroid that mixes both views' objects
+    # one view (the default) makes no view assignment
     single = keypoint_roles(_z(kp))
     assert single.view is None
     with pytest.raises(ValueError, match="views"):
