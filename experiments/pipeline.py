@@ -153,6 +153,7 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     variant += f"_f{cfg.encoder_filters}" if cfg.encoder_filters != TrainConfig.encoder_filters else ""
     variant += f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else ""
     variant += f"_play{cfg.play_episodes}w{cfg.bc_motion_weight:g}b{cfg.bc_play_batch}" if cfg.play_episodes else ""
+    variant += "_pv" if cfg.keypoints_per_view else ""
     paths = [os.path.join(cache_dir, env.name,
                           f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_pad{cfg.bc_pad}{variant}_{digest}")
              for s in seeds]

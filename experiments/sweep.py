@@ -111,8 +111,8 @@ def main(argv=None):
                                        "play": cfg.play_episodes, "filters": cfg.encoder_filters},
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
                                 "agent": cfg.agent_features, "object_frame": cfg.object_frame,
-                                **({"views": list(env.views), "full_width": env.full_width_views}
-                                   if len(env.views) > 1 else {}),
+                                **({"views": list(env.views), "full_width": env.full_width_views,
+                                    "keypoints_per_view": cfg.keypoints_per_view} if len(env.views) > 1 else {}),
                                 "privileged": list(cfg.privileged),
                                 "final": final.tolist(), "last3": float(last3),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")

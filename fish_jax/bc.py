@@ -40,7 +40,8 @@ class BCPolicy(nn.Module):
     """Encoder followed by the BC head; `encode` gives features only.
     `encoder_head`: "dense" (the paper's) or "keypoints" (see fish_jax.encoder);
     `remaining_head`: add the linear remaining-motion head (module doc); `num_filters`:
-    the encoder's conv width."""
+    the encoder's conv width; `views` > 1: per-view keypoints (fish_jax.encoder; random
+    shifts per view too)."""
     action_dim: int
     feature_dim: int = 512
     hidden: int = 1024
@@ -48,9 +49,11 @@ class BCPolicy(nn.Module):
     num_filters: int = 32
     remaining_head: bool = False
     motion_head: bool = False
+    views: int = 1
 
     def setup(self):
-        self.encoder = Encoder(feature_dim=self.feature_dim, head=self.encoder_head, num_filters=self.num_filters)
+        self.encoder = Encoder(feature_dim=self.feature_dim, head=self.encoder_head, num_filters=self.num_filters,
+                               views=self.views)
         self.head = BCHead(self.action_dim, self.hidden)
         if self.remaining_head:
             self.remaining = nn.Dense(self.action_dim)
@@ -117,9 +120,9 @@ def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e
               remaining=None, aux_weight: float = 0.0, pairs=None, pair_motion=None,
               motion_weight: float = 0.0):
     """One Adam step on a batch with random-shift augmentation (one shift per pair); returns (state, loss)."""
-    obs = random_shift(rng, obs, pad)
+    obs = random_shift(rng, obs, pad, model.views)
     if pairs is not None:
-        pairs = random_shift(jax.random.fold_in(rng, 1), pairs, pad)
+        pairs = random_shift(jax.random.fold_in(rng, 1), pairs, pad, model.views)
     loss, g = jax.value_and_grad(bc_loss)(state.params, model, obs, actions, remaining, aux_weight,
                                           pairs, pair_motion, motion_weight)
     upd, opt = optax.adam(lr).update(g, state.opt_state, state.params)

@@ -121,6 +121,10 @@ class TrainConfig:
     # Camera views side by side in each image (the env's `len(views)`): the relational views
     # pair each keypoint with the object keypoints of its own view (fish_jax.relational).
     views: int = struct.field(pytree_node=False, default=1)
+    # With several views, the keypoint encoder's conv stack runs on each view alone and
+    # each channel gives one keypoint per view (fish_jax.encoder); False: one spatial
+    # softmax over the whole side-by-side image (session 14's).
+    keypoints_per_view: bool = struct.field(pytree_node=False, default=False)
     # "pixels": features from the BC encoder; "state": the env's `obs` already returns
     # privileged features, used as z as they are (a perception-free diagnostic; no phase 1).
     observation: str = struct.field(pytree_node=False, default="pixels")
@@ -208,7 +212,12 @@ def bc_policy(config: TrainConfig, action_dim: int) -> BCPolicy:
     the cached BC parameters builds it here, so the two cannot drift apart."""
     return BCPolicy(action_dim=action_dim, feature_dim=config.feature_dim, encoder_head=config.encoder,
                     num_filters=config.encoder_filters, remaining_head=config.bc_aux_weight > 0,
-                    motion_head=config.play_episodes > 0)
+                    motion_head=config.play_episodes > 0, views=encoder_views(config))
+
+
+def encoder_views(config: TrainConfig) -> int:
+    """Views the encoder splits its input into: the env's with `keypoints_per_view`, else 1."""
+    return config.views if config.keypoints_per_view else 1
 
 
 def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
@@ -246,13 +255,16 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"encoder_filters must be a positive int, got {config.encoder_filters!r}")
     else:
         config = config.replace(feature_dim=encoder_feature_dim(config.encoder, config.feature_dim,
-                                                                config.encoder_filters))
+                                                                config.encoder_filters, encoder_views(config)))
     if config.ot_dims is not None and (not config.ot_dims or not all(
             isinstance(i, int) and 0 <= i < config.feature_dim for i in config.ot_dims)):
         raise ConfigError(f"ot_dims must be a non-empty tuple of feature indices in [0, {config.feature_dim}), "
                           f"got {config.ot_dims!r}")
     if not (isinstance(config.views, int) and config.views >= 1):
         raise ConfigError(f"views must be a positive int (camera views per image), got {config.views!r}")
+    if config.keypoints_per_view and (config.views < 2 or config.observation != "pixels"
+                                      or config.encoder != "keypoints"):
+        raise ConfigError("keypoints_per_view needs several camera views, pixels and the keypoint encoder")
     if config.object_frame not in OBJECT_FRAMES:
         raise ConfigError(f"unknown object_frame {config.object_frame!r}; valid: {', '.join(OBJECT_FRAMES)}")
     if config.ot_features not in OT_FEATURES:
