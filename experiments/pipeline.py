@@ -124,6 +124,7 @@ def build_config(args, env) -> TrainConfig:
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
                        seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,
                        privileged=args.privileged, views=len(env.views),
+                       keypoints_per_view=args.keypoints_per_view,
                        ddpg=ddpg_defaults(env.name).replace(batch_size=args.ddpg_batch,
                                                             **({"hidden": args.ddpg_hidden} if args.ddpg_hidden else {})))
 

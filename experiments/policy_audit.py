@@ -72,6 +72,7 @@ def main(argv=None):
     p.add_argument("--placements", type=int, default=24)
     p.add_argument("--draws", type=int, default=8, help="noisy rollouts per placement")
     p.add_argument("--views", default=None, help="the run's --views (comma list of cameras)")
+    p.add_argument("--full-width-views", action="store_true", help="the run's --full-width-views")
     p.add_argument("--cache-dir", default=None)
     args = p.parse_args(argv)
 
@@ -82,10 +83,10 @@ def main(argv=None):
     names = {f.name for f in dataclasses.fields(TrainConfig)} - {"ddpg"}
     cfg = TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in record.items() if k in names},
                       ddpg=DDPGConfig(**record["ddpg"]))
-    env = envs.make("peg_in_cup", **common.view_overrides(args.views))
+    env = envs.make("peg_in_cup", **common.view_overrides(args.views, args.full_width_views))
     demos = common.get_demos(env, None, args.cache_dir or common.DEFAULT_CACHE)
     if common.demos_digest(demos) != record["demos"] or len(env.views) != cfg.views:
-        raise SystemExit(f"error: {args.run} was made with other demos or views (pass its --views)")
+        raise SystemExit(f"error: {args.run} was made with other demos or views (pass its --views and --full-width-views)")
     fns, train_demos = common.train_inputs(env, demos, cfg)
     program = make_train(fns, train_demos, cfg)
     seeds = record["seeds"]

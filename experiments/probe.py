@@ -60,9 +60,11 @@ def main(argv=None):
     p.add_argument("--full-width-views", action="store_true", help="each view at the full image width")
     p.add_argument("--keypoints-per-view", action="store_true",
                    help="with several views: one keypoint per channel and view (fish_jax.encoder)")
+    p.add_argument("--image-size", type=int, default=84, help="pixels per side of each view")
     p.add_argument("--episodes", type=int, default=200)
     args = p.parse_args(argv)
-    env = envs.make("peg_in_cup", shadows=args.shadows, **common.view_overrides(args.views, args.full_width_views))
+    env = envs.make("peg_in_cup", shadows=args.shadows, image_size=args.image_size,
+                    **common.view_overrides(args.views, args.full_width_views))
     demos = common.get_demos(env)
     fns = common.env_fns(env)
     cfg = TrainConfig(**pipeline.bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux,

@@ -50,6 +50,11 @@ def parse_args(argv=None):
     p.add_argument("--views", default=None,
                    help="comma list of the scene's cameras drawn side by side in each observation "
                         "(e.g. front,side for peg-in-cup; default: the task's one camera)")
+    p.add_argument("--full-width-views", action="store_true",
+                   help="with several --views, each at the full image width (else its columns averaged in groups)")
+    p.add_argument("--keypoints-per-view", action="store_true",
+                   help="with several --views and the keypoint encoder: the conv stack on each view alone, "
+                        "one keypoint per channel and view")
     p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
                    help="state: the env's privileged state features in place of the BC encoder "
                         "(a perception-free diagnostic: no phase 1, no reward check, nothing rendered)")
@@ -158,7 +163,7 @@ def main(argv=None):
     import envs
     from experiments import common
     try:
-        env = envs.make(args.task, **common.view_overrides(args.views))
+        env = envs.make(args.task, **common.view_overrides(args.views, args.full_width_views))
     except ValueError as e:
         fail(str(e))
     eval_placements = None if args.eval_placements is None else load_placements(args.eval_placements, env)

@@ -56,10 +56,11 @@ def main(argv=None):
     p.add_argument("--privileged", default="", help="comma list: agent, base (see experiments.run --help)")
     p.add_argument("--views", default=None, help="comma list of cameras side by side (see experiments.run --help)")
     p.add_argument("--full-width-views", action="store_true", help="each view at the full image width")
+    p.add_argument("--image-size", type=int, default=84, help="pixels per side of each view")
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
     p.add_argument("overrides", nargs="*", help="field=value or ddpg.field=value")
     args = p.parse_args(argv)
-    env = envs.make(args.task, **common.view_overrides(args.views, args.full_width_views))
+    env = envs.make(args.task, image_size=args.image_size, **common.view_overrides(args.views, args.full_width_views))
     demos = common.get_demos(env)
     seeds = [int(s) for s in args.seeds.split(",") if s]
     ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}
@@ -113,6 +114,7 @@ def main(argv=None):
                                 "agent": cfg.agent_features, "object_frame": cfg.object_frame,
                                 **({"views": list(env.views), "full_width": env.full_width_views,
                                     "keypoints_per_view": cfg.keypoints_per_view} if len(env.views) > 1 else {}),
+                                **({"image_size": env.image_size} if env.image_size != 84 else {}),
                                 "privileged": list(cfg.privileged),
                                 "final": final.tolist(), "last3": float(last3),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")
