@@ -138,7 +138,7 @@ class Encoder(nn.Module):
     (Conv_0..Conv_3, then Dense_0 + LayerNorm_0 or the keypoints' inverse_temperature),
     so params are interchangeable between impls.
     head="dense": the paper's (z has feature_dim); "keypoints": spatial softmax (z has
-    2 x num_filters; feature_dim is unused).
+    2 x num_filters x views; feature_dim is unused).
     ``chunk`` = images per lax.map step of the fast conv stack.
     ``views`` > 1 (keypoints head): per-view keypoints (module doc).
     """
