@@ -111,8 +111,8 @@ def test_random_shift_per_view_keeps_each_view_to_itself():
     imgs = imgs.at[:, 40:44, 40:44].set(0).at[:, 40:44, 124:128].set(0)  # a mark in each view
     out = np.asarray(random_shift(jax.random.PRNGKey(1), imgs, 4, views=2))
     assert set(np.unique(out[:, :, :84])) == {0, 10} and set(np.unique(out[:, :, 84:])) == {0, 200}
-    marks = [np.argwhere(out[i, :, 84 * v:84 * (v + 1), 0] == 0).min(0) for i in range(6) for v in range(2)]
-    assert len({tuple(m) for m in marks}) > 1  # the views' shifts differ
+    marks = [[tuple(np.argwhere(out[i, :, 84 * v:84 * (v + 1), 0] == 0).min(0)) for v in range(2)] for i in range(6)]
+    assert any(left != right for left, right in marks)  # an image's two views get their own shifts
 
 
 def test_spatial_softmax_finds_a_peak():
