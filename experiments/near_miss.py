@@ -81,10 +81,7 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0, help="BC encoder seed (cached)")
     p.add_argument("--placements", type=int, default=24)
     p.add_argument("--encoder-filters", type=int, default=None, help="conv filters per layer (default 32)")
-    p.add_argument("--views", default=None, help="comma list of cameras side by side, e.g. front,side")
-    p.add_argument("--full-width-views", action="store_true", help="each view at the full image width")
-    p.add_argument("--keypoints-per-view", action="store_true",
-                   help="with several views: one keypoint per channel and view (fish_jax.encoder)")
+    common.add_view_arguments(p, keypoints_per_view=True)
     args = p.parse_args(argv)
 
     env = envs.make("peg_in_cup", **common.view_overrides(args.views, args.full_width_views))

@@ -71,8 +71,7 @@ def main(argv=None):
     p.add_argument("--checkpoint", default="final", choices=("final", "latest"))
     p.add_argument("--placements", type=int, default=24)
     p.add_argument("--draws", type=int, default=8, help="noisy rollouts per placement")
-    p.add_argument("--views", default=None, help="the run's --views (comma list of cameras)")
-    p.add_argument("--full-width-views", action="store_true", help="the run's --full-width-views")
+    common.add_view_arguments(p)  # the run's
     p.add_argument("--cache-dir", default=None)
     args = p.parse_args(argv)
 

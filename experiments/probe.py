@@ -56,10 +56,7 @@ def main(argv=None):
     p.add_argument("--encoder-filters", type=int, default=None, help="conv filters per layer (default 32)")
     p.add_argument("--play-episodes", type=int, default=None, help="default: the task's recipe")
     p.add_argument("--shadows", action="store_true", help="render the lights' shadows (demos and BC remade)")
-    p.add_argument("--views", default=None, help="comma list of cameras side by side, e.g. front,side")
-    p.add_argument("--full-width-views", action="store_true", help="each view at the full image width")
-    p.add_argument("--keypoints-per-view", action="store_true",
-                   help="with several views: one keypoint per channel and view (fish_jax.encoder)")
+    common.add_view_arguments(p, keypoints_per_view=True)
     p.add_argument("--image-size", type=int, default=84, help="pixels per side of each view")
     p.add_argument("--episodes", type=int, default=200)
     args = p.parse_args(argv)

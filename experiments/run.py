@@ -18,6 +18,7 @@ METHODS = ("fish", "openloop", "vinn", "bc", "reward-check")
 
 def parse_args(argv=None):
     import envs
+    from experiments import common
     from fish_jax.encoder import HEADS
     from fish_jax.ot import COSTS
     from fish_jax.train import AGENT_FEATURES, OBJECT_FRAMES, OT_FEATURES, PRIVILEGED
@@ -47,14 +48,7 @@ def parse_args(argv=None):
     p.add_argument("--object-frame", default=None, choices=OBJECT_FRAMES,
                    help="where the relational views read the placed object's keypoints: each frame, or "
                         "the episode's first, with the robot at home (default: per task)")
-    p.add_argument("--views", default=None,
-                   help="comma list of the scene's cameras drawn side by side in each observation "
-                        "(e.g. front,side for peg-in-cup; default: the task's one camera)")
-    p.add_argument("--full-width-views", action="store_true",
-                   help="with several --views, each at the full image width (else its columns averaged in groups)")
-    p.add_argument("--keypoints-per-view", action="store_true",
-                   help="with several --views and the keypoint encoder: the conv stack on each view alone, "
-                        "one keypoint per channel and view")
+    common.add_view_arguments(p, keypoints_per_view=True)
     p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
                    help="state: the env's privileged state features in place of the BC encoder "
                         "(a perception-free diagnostic: no phase 1, no reward check, nothing rendered)")

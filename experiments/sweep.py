@@ -54,8 +54,7 @@ def main(argv=None):
                    help="state: privileged features in place of the encoder (no phase 1), to tell "
                         "an RL-loop limit from a perception limit")
     p.add_argument("--privileged", default="", help="comma list: agent, base (see experiments.run --help)")
-    p.add_argument("--views", default=None, help="comma list of cameras side by side (see experiments.run --help)")
-    p.add_argument("--full-width-views", action="store_true", help="each view at the full image width")
+    common.add_view_arguments(p)
     p.add_argument("--image-size", type=int, default=84, help="pixels per side of each view")
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
     p.add_argument("overrides", nargs="*", help="field=value or ddpg.field=value")
