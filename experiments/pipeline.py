@@ -119,7 +119,7 @@ def build_config(args, env) -> TrainConfig:
                    args.encoder_filters)
     ot = ot_recipe(env.name, bc["encoder"], args.observation, args.ot_features, args.ot_cost, args.ot_dims)
     agent = agent_recipe(env.name, bc["encoder"], args.observation, args.agent_features, args.object_frame)
-    return TrainConfig(method=method, base=env.task.base_policy, reward=args.reward,
+    return TrainConfig(method=method, base=args.base or env.task.base_policy, reward=args.reward,
                        frames=args.frames, **bc, **ot, **agent,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
                        seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,

@@ -21,7 +21,7 @@ def parse_args(argv=None):
     from experiments import common
     from fish_jax.encoder import HEADS
     from fish_jax.ot import COSTS
-    from fish_jax.train import AGENT_FEATURES, OBJECT_FRAMES, OT_FEATURES, PRIVILEGED
+    from fish_jax.train import AGENT_FEATURES, BASES, OBJECT_FRAMES, OT_FEATURES, PRIVILEGED
     p = argparse.ArgumentParser(prog="python -m experiments.run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg_in_cup", help=f"one of: {', '.join(envs.TASKS)}")
@@ -32,6 +32,8 @@ def parse_args(argv=None):
     p.add_argument("--eval-every", type=int, default=1, help="evaluate every N rounds")
     p.add_argument("--eval-placements", default=None, help=".npy [N, P] placements for the final evaluation")
     p.add_argument("--demos", default=None, help=".npz demos (default: the scripted expert's, cached)")
+    p.add_argument("--base", default=None, choices=BASES,
+                   help="FISH's base policy (default: per task, ARCHITECTURE.md; vinn for peg-in-cup)")
     p.add_argument("--reward", default="ot", choices=("ot", "oracle"), help="OT reward or privileged dense reward")
     p.add_argument("--ot-cost", default=None, choices=COSTS,
                    help="OT reward's cost between frame features: the paper's cosine or Euclidean "

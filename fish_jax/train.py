@@ -34,6 +34,7 @@ from fish_jax.relational import keypoint_roles, relational_features, robot_offse
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
 METHODS = ("fish", "openloop", "vinn", "bc")
+BASES = ("vinn", "openloop", "bc")  # FISH's base policies
 SCHEDULES = ("rounds", "interleaved")
 OT_FEATURES = ("z", "relational")
 AGENT_FEATURES = ("z", "relational")
@@ -223,6 +224,8 @@ def encoder_views(config: TrainConfig) -> int:
 def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     if config.method not in METHODS:
         raise ConfigError(f"unknown method {config.method!r}; valid: {', '.join(METHODS)}")
+    if config.base not in BASES:
+        raise ConfigError(f"unknown base policy {config.base!r}; valid: {', '.join(BASES)}")
     if config.reward not in ("ot", "oracle"):
         raise ConfigError(f"unknown reward {config.reward!r}; valid: ot, oracle")
     if config.ot_cost not in COSTS:

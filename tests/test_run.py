@@ -92,6 +92,7 @@ def test_bad_input(tmp_path, capsys, cache, full_run):
     out = str(tmp_path / "never")
     _fails(["--task", "nope", "--out", out], capsys, "peg_in_cup")
     _fails(["--method", "nope", "--out", out], capsys, "fish, openloop, vinn, bc")
+    _fails(["--base", "nope", "--out", out], capsys, "invalid choice")
     _fails(["--bc-pad", "-1", "--out", out], capsys, "--bc-pad must be >= 0")
     _fails(["--bc-aux", "-1", "--out", out], capsys, "--bc-aux must be >= 0")
     _fails(["--encoder", "pooled", "--out", out], capsys, "invalid choice")

@@ -26,6 +26,8 @@ def test_config_errors(peg_env):
         make_train(fns, demos, TrainConfig(observation="state", base="bc"))
     with pytest.raises(ConfigError, match="valid: pixels, state"):
         make_train(fns, demos, TrainConfig(observation="depth"))
+    with pytest.raises(ConfigError, match="valid: vinn, openloop, bc"):
+        make_train(fns, demos, TrainConfig(observation="state", base="replay"))
     with pytest.raises(ConfigError, match="valid: cosine, euclidean"):
         make_train(fns, demos, TrainConfig(observation="state", ot_cost="l2"))
     with pytest.raises(ConfigError, match=r"ot_dims must be .* \[0, 8\)"):
