@@ -18,7 +18,8 @@ Why ``impl="fast"`` is fast on CPU (measured on 2 cores, batch 64):
     are carried as garbage and cropped once at the end), so tap (di, dj) is a
     contiguous row offset ``di*42 + dj``.  ``Y = X @ W[C, 9*O]`` and then
     ``out[p] = sum_k Y[p + off_k, k*O:(k+1)*O]`` (XLA fuses the 9 slices+adds
-    into a single loop).  Autodiff of this is again large-K matmuls.
+    into a single loop).  Its backward (a custom VJP) is again two large-K
+    matmuls: autodiff would split the weight gradient into nine thin dots.
   * The stride-2 first layer becomes a stride-1 2x2 conv after
     space-to-depth (84x84xC -> 42x42x4C), which gives the uniform 42-wide
     flat layout for all four layers.
@@ -86,6 +87,44 @@ def _stride2_kernel_to_s2d(w):
     return w.reshape(2, 2, 4 * c, o)
 
 
+def _tap_offsets(kh, kw, row_width):
+    """Row offset of each tap (di, dj) in the flat layout, in the kernel's (di, dj) order."""
+    return [di * row_width + dj for di in range(kh) for dj in range(kw)]
+
+
+def _tapped_matmul_fwd(x, wm, kh, kw, row_width):
+    """out[p] = sum_k (x @ wm)[p + off_k, k-th block of O columns]: all taps in one matmul."""
+    o = wm.shape[1] // (kh * kw)
+    length = x.shape[0] - (kh - 1) * row_width - (kw - 1)
+    y = x @ wm
+    out = None
+    for k, s in enumerate(_tap_offsets(kh, kw, row_width)):
+        t = y[s:s + length, k * o:(k + 1) * o]
+        out = t if out is None else out + t
+    return out
+
+
+def _tapped_matmul_vjp_fwd(x, wm, kh, kw, row_width):
+    return _tapped_matmul_fwd(x, wm, kh, kw, row_width), (x, wm)
+
+
+def _tapped_matmul_vjp_bwd(kh, kw, row_width, res, g):
+    # Autodiff would split the weight gradient into one thin [C, rows] x [rows, O] dot per
+    # tap (slow on XLA:CPU); materialising the taps' output gradient as one [rows, kh*kw*O]
+    # matrix (the barrier keeps XLA from splitting it again) makes both gradients single
+    # large-K matmuls.  Same arithmetic: the gradients are bitwise those of autodiff here.
+    x, wm = res
+    n, length = x.shape[0], g.shape[0]
+    dy = jnp.concatenate([jnp.pad(g, ((s, n - length - s), (0, 0)))
+                          for s in _tap_offsets(kh, kw, row_width)], 1)
+    dy = lax.optimization_barrier(dy)
+    return dy @ wm.T, x.T @ dy
+
+
+_tapped_matmul = jax.custom_vjp(_tapped_matmul_fwd, nondiff_argnums=(2, 3, 4))
+_tapped_matmul.defvjp(_tapped_matmul_vjp_fwd, _tapped_matmul_vjp_bwd)
+
+
 def _flat_conv(x, w, b, row_width):
     """VALID stride-1 conv on a flat [rows, C] activation with fixed row width.
 
@@ -93,17 +132,8 @@ def _flat_conv(x, w, b, row_width):
     Output has ``rows - (kh-1)*row_width - (kw-1)`` rows (same flat layout).
     """
     kh, kw, c, o = w.shape
-    n = x.shape[0]
-    length = n - (kh - 1) * row_width - (kw - 1)
-    y = x @ jnp.transpose(w, (2, 0, 1, 3)).reshape(c, kh * kw * o)
-    out = None
-    for di in range(kh):
-        for dj in range(kw):
-            k = di * kw + dj
-            s = di * row_width + dj
-            t = y[s:s + length, k * o:(k + 1) * o]
-            out = t if out is None else out + t
-    return jax.nn.relu(out + b)
+    wm = jnp.transpose(w, (2, 0, 1, 3)).reshape(c, kh * kw * o)
+    return jax.nn.relu(_tapped_matmul(x, wm, kh, kw, row_width) + b)
 
 
 def _fast_conv_stack(x, convs):

@@ -39,6 +39,18 @@ def test_fast_matches_conv_outputs_and_grads(setup):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4 * float(jnp.abs(b).max()) + 1e-6)
 
 
+def test_tapped_matmul_custom_gradient_equals_autodiff():
+    from fish_jax.encoder import _tapped_matmul, _tapped_matmul_fwd
+    kx, kw_, kg = jax.random.split(jax.random.PRNGKey(7), 3)
+    x, wm = jax.random.normal(kx, (6 * 9, 5)), jax.random.normal(kw_, (5, 9 * 4))
+    g = jax.random.normal(kg, (6 * 9 - 2 * 9 - 2, 4))
+    loss = lambda f: (lambda x, wm: jnp.sum(f(x, wm, 3, 3, 9) * g))
+    custom = jax.grad(loss(_tapped_matmul), argnums=(0, 1))(x, wm)
+    auto = jax.grad(loss(_tapped_matmul_fwd), argnums=(0, 1))(x, wm)
+    for a, b in zip(custom, auto):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+
+
 def test_leading_dims_and_uneven_chunks(setup):
     obs, fast, conv, params = setup
     y = fast.apply(params, obs[:3].reshape(3, 1, 84, 84, 3))  # 3 images, chunk 2 -> padded
