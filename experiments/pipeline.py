@@ -28,7 +28,10 @@ BC_PLAY = {}  # play episodes before BC per task (fish_jax.play; taken from the 
 # OT reward per (task, encoder head) with pixels (defaults: z and the cosine cost, the paper's).
 OT_RECIPE = {("peg_in_cup", "keypoints"): dict(ot_features="relational", ot_cost="euclidean")}
 # What the actor and critic see per (task, encoder head) with pixels (default: z, the paper's).
-AGENT_FEATURES = {("peg_in_cup", "keypoints"): "relational"}
+AGENT_FEATURES = {("peg_in_cup", "keypoints"): "deviation"}
+# FISH's base per (task, encoder head) with pixels (default: the task's own, Task.base_policy,
+# the paper's: VINN on the xArm-like tasks); ARCHITECTURE.md, "Open-loop base and deviation view".
+FISH_BASE = {("peg_in_cup", "keypoints"): "openloop"}
 # Where the relational views read the placed object's keypoints per task (default: each frame).
 OBJECT_FRAME = {}
 
@@ -53,11 +56,15 @@ def ot_recipe(task: str, encoder: str, observation: str = "pixels", features=Non
                 ot_cost=cost or recipe.get("ot_cost", "cosine"))
 
 
-def agent_recipe(task: str, encoder: str, observation: str = "pixels", features=None, object_frame=None) -> dict:
-    """The actor's and critic's input (TrainConfig.agent_features) and where the relational
-    views read the object (TrainConfig.object_frame) for `task`; arguments given override."""
-    default = AGENT_FEATURES.get((task, encoder), "z") if observation == "pixels" else "z"
-    return dict(agent_features=features or default, object_frame=object_frame or OBJECT_FRAME.get(task, "each"))
+def agent_recipe(task: str, encoder: str, observation: str = "pixels", features=None, object_frame=None,
+                 base=None, task_base: str = TrainConfig.base) -> dict:
+    """Phase 2's recipe for `task`: FISH's base policy (TrainConfig.base: the recipe's, else
+    `task_base`, the task's own), the actor's and critic's input (agent_features) and where
+    the relational views read the object (object_frame); arguments given override."""
+    pixels = observation == "pixels"
+    default = AGENT_FEATURES.get((task, encoder), "z") if pixels else "z"
+    return dict(base=base or (FISH_BASE.get((task, encoder)) if pixels else None) or task_base,
+                agent_features=features or default, object_frame=object_frame or OBJECT_FRAME.get(task, "each"))
 
 
 DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
@@ -118,8 +125,9 @@ def build_config(args, env) -> TrainConfig:
     bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux, args.play_episodes,
                    args.encoder_filters)
     ot = ot_recipe(env.name, bc["encoder"], args.observation, args.ot_features, args.ot_cost, args.ot_dims)
-    agent = agent_recipe(env.name, bc["encoder"], args.observation, args.agent_features, args.object_frame)
-    return TrainConfig(method=method, base=args.base or env.task.base_policy, reward=args.reward,
+    agent = agent_recipe(env.name, bc["encoder"], args.observation, args.agent_features, args.object_frame,
+                         args.base, env.task.base_policy)
+    return TrainConfig(method=method, reward=args.reward,
                        frames=args.frames, **bc, **ot, **agent,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
                        seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,

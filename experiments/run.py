@@ -33,7 +33,8 @@ def parse_args(argv=None):
     p.add_argument("--eval-placements", default=None, help=".npy [N, P] placements for the final evaluation")
     p.add_argument("--demos", default=None, help=".npz demos (default: the scripted expert's, cached)")
     p.add_argument("--base", default=None, choices=BASES,
-                   help="FISH's base policy (default: per task, ARCHITECTURE.md; vinn for peg-in-cup)")
+                   help="FISH's base policy (default: per task and encoder: open-loop on peg-in-cup with the "
+                        "keypoint encoder, else the task's own, the paper's VINN for the xArm-like tasks)")
     p.add_argument("--reward", default="ot", choices=("ot", "oracle"), help="OT reward or privileged dense reward")
     p.add_argument("--ot-cost", default=None, choices=COSTS,
                    help="OT reward's cost between frame features: the paper's cosine or Euclidean "
@@ -45,8 +46,9 @@ def parse_args(argv=None):
                    help="comma list of z's indices the OT reward compares (e.g. peg-in-cup's relative "
                         "state features with --observation state: 2,5,6,7)")
     p.add_argument("--agent-features", default=None, choices=AGENT_FEATURES,
-                   help="what the actor and critic see: z (the paper's), or (keypoint encoder) the robot "
-                        "keypoints' offsets from the placed object's (default: per task and encoder)")
+                   help="what the actor and critic see: z (the paper's), or (keypoint encoder) relational: the "
+                        "robot keypoints' offsets from the placed object's, or deviation: those beside their "
+                        "deviation from the chosen demo's at the same step (default: per task and encoder)")
     p.add_argument("--object-frame", default=None, choices=OBJECT_FRAMES,
                    help="where the relational views read the placed object's keypoints: each frame, or "
                         "the episode's first, with the robot at home (default: per task)")

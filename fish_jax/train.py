@@ -37,7 +37,7 @@ METHODS = ("fish", "openloop", "vinn", "bc")
 BASES = ("vinn", "openloop", "bc")  # FISH's base policies
 SCHEDULES = ("rounds", "interleaved")
 OT_FEATURES = ("z", "relational")
-AGENT_FEATURES = ("z", "relational")
+AGENT_FEATURES = ("z", "relational", "deviation")
 OBJECT_FRAMES = ("each", "first")
 PRIVILEGED = ("agent", "base")
 PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
@@ -60,6 +60,14 @@ def make_ot_view(demo_feats, config: "TrainConfig") -> Callable:
         idx = np.asarray(config.ot_dims)
         return lambda z: z[..., idx]
     return lambda z: z
+
+
+def with_demo_deviation(view, demo_views, demo_idx, t):
+    """view [..., F] -> [..., 2F]: the view beside its deviation from demo `demo_idx`'s view at
+    step `t` (demo_views [N, T+1, F]; demo_idx and t integer arrays broadcast against view's
+    leading axes).  With the open-loop base, which replays that demo, the deviation is what
+    the residual must undo: zero while the rollout looks like the demo at the same step."""
+    return jnp.concatenate([view, view - demo_views[demo_idx, t]], -1)
 
 
 def scale_action_tiles(ddpg_config: ddpg.DDPGConfig, agent_dim: int) -> ddpg.DDPGConfig:
@@ -294,7 +302,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError("privileged=('base',) needs a VINN base and the demos' state features (Demos.state)")
     state_dim = int(jax.eval_shape(env_fns.state_features, jax.eval_shape(
         env_fns.reset, jax.random.PRNGKey(0), jnp.asarray(env_fns.eval_placements)[0])).shape[-1]) if privileged else 0
-    agent_dim = state_dim if "agent" in privileged else config.feature_dim
+    agent_dim = state_dim if "agent" in privileged else config.feature_dim * (
+        2 if config.agent_features == "deviation" else 1)
     config = config.for_env(env_fns).replace(ddpg=scale_action_tiles(config.ddpg, agent_dim))
     T, A, P = int(env_fns.episode_length), int(env_fns.action_size), config.parallel_envs
     mask = jnp.asarray(env_fns.guide_mask, jnp.float32)
@@ -332,20 +341,28 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         keys, values = base_lib.demo_keys_values(jnp.asarray(demos.state, jnp.float32) if priv_base else demo_feats,
                                                  demo_actions)
         ctx = {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
-        if config.agent_features == "relational":  # read off the demos once, not per step
+        if config.agent_features in ("relational", "deviation"):  # read off the demos once, not per step
             roles = keypoint_roles(demo_feats, views=config.views)
-            ctx["agent_view"] = (roles, robot_offsets_scale(demo_feats, roles, object_reference(config, demo_feats[:, :1])))
+            demo_object = object_reference(config, demo_feats[:, :1])
+            scale = robot_offsets_scale(demo_feats, roles, demo_object)
+            ctx["agent_view"] = (roles, scale)
+            if config.agent_features == "deviation":  # the demos' own relational views [N, T+1, D]
+                ctx["demo_agent_views"] = robot_offsets(demo_feats, roles, demo_object) / scale
         return ctx
 
-    def agent_view(ctx, z, priv, z_first):
-        """What the actor and critic see: z, its relational view, or the privileged features
-        (z_first: the episode's first frame's z, broadcast against z)."""
+    def agent_view(ctx, z, priv, z_first, t, demo_idx):
+        """What the actor and critic see: z, its relational view (with "deviation", beside its
+        deviation from demo `demo_idx`'s at step t), or the privileged features (z_first: the
+        episode's first frame's z; z_first, t and demo_idx broadcast against z's leading axes)."""
         if priv_agent:
             return priv
         if config.agent_features == "z":
             return z
         roles, scale = ctx["agent_view"]
-        return robot_offsets(z, roles, object_reference(config, z_first)) / scale
+        view = robot_offsets(z, roles, object_reference(config, z_first)) / scale
+        if config.agent_features == "deviation":
+            return with_demo_deviation(view, ctx["demo_agent_views"], demo_idx, t)
+        return view
 
     def base_action(ctx, z, t, demo_idx):
         if base_kind == "vinn":
@@ -382,7 +399,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
             if actor is None:
                 a_r, a = jnp.zeros_like(a_b), a_b
             else:
-                a_r, a = ddpg.act(dcfg, actor, agent_view(ctx, z, priv, z0), a_b, mask, eps=None if rng is None else eps)
+                a_r, a = ddpg.act(dcfg, actor, agent_view(ctx, z, priv, z0, t, demo_idx), a_b, mask,
+                                  eps=None if rng is None else eps)
             states = jax.vmap(env_fns.step)(states, a)
             z_next = encode(ctx["bc"], jax.vmap(env_fns.obs)(states))
             dense = jax.vmap(env_fns.dense_reward)(states)
@@ -406,6 +424,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         return {"z": with_last(zs, z_last), "priv": with_last(privs, priv_last),
                 "a_b": with_last(a_bs, a_b_last), "a_r": tr(a_rs), "dense": tr(dense),
                 "success": jax.vmap(env_fns.success)(states).astype(jnp.float32), "final_state": states,
+                "demo_idx": demo_idx,
                 **({"frames": frames} if with_frames else {}), **({"agent": agent} if learner is not None else {})}
 
     def episode_rewards(ctx, ep):
@@ -482,7 +501,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         rewards = episode_rewards(ctx, ep)
         returns = rewards.sum(-1)
         scale = jnp.where(c.round == 0, auto_reward_scale(returns, config.reward_scale_target), c.reward_scale)
-        replay = replay_add(c.replay, agent_view(ctx, ep["z"], ep["priv"], ep["z"][:, :1]), ep["a_b"], ep["a_r"], rewards)
+        views = agent_view(ctx, ep["z"], ep["priv"], ep["z"][:, :1], jnp.arange(T + 1)[None], ep["demo_idx"][:, None])
+        replay = replay_add(c.replay, views, ep["a_b"], ep["a_r"], rewards)
         frames = c.frames + P * T
         if config.schedule == "rounds":
             agent, losses = jax.lax.scan(lambda a, slot: gated_update(a, slot, replay, scale), c.agent,

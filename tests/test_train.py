@@ -118,3 +118,19 @@ def test_privileged_agent_sees_the_state_features(peg_env, peg_demos):
     carry, ctx = jax.eval_shape(make_train(fns, demos._replace(state=jnp.zeros((3, 21, 8))), cfg.replace(
         privileged=("base",))).init, jax.random.PRNGKey(0), bc)
     assert ctx["keys"].shape[-1] == 8 and carry.replay.feats.shape[-1] == 64
+
+
+def test_demo_deviation_is_zero_on_the_demos_own_frames_and_broadcasts():
+    from fish_jax.train import with_demo_deviation
+    demo_views = jax.random.normal(jax.random.PRNGKey(0), (3, 5, 4))  # [N, T+1, F]
+    # one step of P = 3 episodes (demo 2, 0, 1 at step 3), as the rollout calls it
+    idx, t = jnp.array([2, 0, 1]), jnp.asarray(3)
+    out = with_demo_deviation(demo_views[idx, t], demo_views, idx, t)
+    assert out.shape == (3, 8)
+    np.testing.assert_array_equal(out[:, :4], demo_views[idx, t])
+    np.testing.assert_array_equal(out[:, 4:], 0.0)
+    # whole episodes [P, T+1, F], as the replay is filled: t along the episode, a demo per episode
+    views = demo_views[idx] + 1.0
+    out = with_demo_deviation(views, demo_views, idx[:, None], jnp.arange(5)[None])
+    assert out.shape == (3, 5, 8)
+    np.testing.assert_allclose(out[..., 4:], 1.0, rtol=1e-6)
