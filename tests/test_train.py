@@ -134,3 +134,18 @@ def test_demo_deviation_is_zero_on_the_demos_own_frames_and_broadcasts():
     out = with_demo_deviation(views, demo_views, idx[:, None], jnp.arange(5)[None])
     assert out.shape == (3, 5, 8)
     np.testing.assert_allclose(out[..., 4:], 1.0, rtol=1e-6)
+
+
+def test_deviation_view_doubles_the_agent_input(peg_env, peg_demos):
+    """agent_features="deviation": replay, actor and the rollout's agent view carry the relational
+    view and its deviation from the demos' (2 x 64 numbers); the demos' views are in the context."""
+    fns = common.env_fns(peg_env)
+    cfg = TrainConfig(encoder="keypoints", agent_features="deviation", base="openloop", frames=40,
+                      parallel_envs=2, bc_steps=1, bc_batch=2, ddpg=ddpg.DDPGConfig(hidden=8, batch_size=4))
+    program = make_train(fns, common.as_train_demos(peg_demos), cfg)
+    bc = jax.eval_shape(program.pretrain, jax.random.PRNGKey(0))[0]
+    carry, ctx = jax.eval_shape(program.init, jax.random.PRNGKey(0), bc)
+    assert carry.replay.feats.shape[-1] == 128
+    assert ctx["demo_agent_views"].shape == (peg_demos.actions.shape[0], peg_demos.actions.shape[1] + 1, 64)
+    ep = jax.eval_shape(program.rollout, ctx, carry.agent.actor, jnp.zeros((2, 2)), jax.random.PRNGKey(1))
+    assert ep["demo_idx"].shape == (2,) and ep["a_r"].shape == (2, 20, 3)
