@@ -262,8 +262,9 @@ def bench_round(quick: bool) -> dict:
     reps = 2 if quick else 5
     bc = jax.jit(program.pretrain)(jax.random.PRNGKey(0))[0]
     carry, ctx = jax.jit(program.init)(jax.random.PRNGKey(1), bc)
-    D = ctx["demo_feats"].shape[-1]
-    dcfg = scale_action_tiles(cfg.ddpg, D)  # as make_train does
+    D = ctx["demo_feats"].shape[-1]  # z, what the OT reward's view reads
+    F = carry.replay.feats.shape[-1]  # what the actor and critic see (2D with the deviation view)
+    dcfg = scale_action_tiles(cfg.ddpg, F)  # as make_train does
     placements = env.sample_placements(jax.random.PRNGKey(2), P)
     res = {"parallel_envs": P, "episode_length": T, "updates_per_round": n_upd, "ms": {}}
 
@@ -284,7 +285,8 @@ def bench_round(quick: bool) -> dict:
     ot = jax.jit(jax.vmap(lambda z: ot_rewards(view(z), view(ctx["demo_feats"]), cost=cfg.ot_cost)[0]))
     jax.block_until_ready(ot(feats))
     res["ms"]["OT rewards, P episodes"] = _per(timed(lambda: jax.block_until_ready(ot(feats)), reps), 1)
-    buf = replay_add(replay_init(P, T, D, A), feats, jnp.zeros((P, T + 1, A)), jnp.zeros((P, T, A)),
+    agent_feats = jax.random.normal(jax.random.PRNGKey(5), (P, T + 1, F))
+    buf = replay_add(replay_init(P, T, F, A), agent_feats, jnp.zeros((P, T + 1, A)), jnp.zeros((P, T, A)),
                      jnp.zeros((P, T)))
     mask = jnp.asarray(env.guide_mask, jnp.float32)
 
