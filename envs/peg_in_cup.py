@@ -167,12 +167,19 @@ class PegInCup(Task):
         return jnp.clip(jnp.concatenate([xy, z[None]]) / self.step_size, -1.0, 1.0)
 
     def dense_reward(self, mjx_model, data, placement):
-        """Minus the tip's horizontal distance to the cup's axis plus its height above the
-        insertion depth (privileged).  Split rather than Euclidean so that a horizontal
-        error costs the same at approach height as at the rim: with one 3-d norm, a 2 cm
-        miss 8.5 cm above the goal costs 2 mm and the reward barely says where the cup is."""
+        """Minus the length of the tip's shortest path to the insertion point (privileged):
+        the horizontal distance to the cup's axis plus the height above the insertion depth,
+        plus, when the tip is below the rim outside the cup, the climb back over the rim.
+        Split rather than Euclidean so that a horizontal error costs the same at approach
+        height as at the rim (with one 3-d norm, a 2 cm miss 8.5 cm above the goal costs
+        2 mm).  The over-the-rim term (session 17) makes a peg lowered beside the cup cost
+        what it takes to undo; without it that was a local optimum of the oracle reward,
+        2-3 cm from the axis and worth only that."""
         tip = tip_position(data)
-        return -(jnp.linalg.norm(tip[:2] - placement) + jnp.abs(tip[2] - INSERT_HEIGHT))
+        radial = jnp.linalg.norm(tip[:2] - placement)
+        outside_below_rim = (radial >= INNER_RADIUS) & (tip[2] < RIM_HEIGHT)
+        climb = jnp.where(outside_below_rim, RIM_HEIGHT - tip[2], 0.0)
+        return -(radial + jnp.abs(tip[2] - INSERT_HEIGHT) + 2.0 * climb)
 
     def state_features(self, mjx_model, data, placement):
         """Tip xyz, cup xy and the tip's horizontal offset from the cup, in decimetres."""

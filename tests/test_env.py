@@ -1,4 +1,6 @@
 """The environment API on peg-in-cup: physics vs MuJoCo C, calibration, purity, bad input."""
+from types import SimpleNamespace
+
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -199,3 +201,16 @@ def test_bad_input():
     env = envs.make("peg_in_cup")
     with pytest.raises(ValueError, match="outside"):
         env.validate_placements([[0.0, 0.3]])
+
+
+def test_dense_reward_is_minus_the_tips_path_to_the_insertion_point():
+    """Inside the cup the path is straight; below the rim beside the cup it goes back over
+    the rim, so a peg lowered next to the cup scores worse than one resting on the rim."""
+    task, cup = pic.PegInCup(), jnp.array([0.5, 0.05])
+    reward = lambda x, y, z: float(task.dense_reward(None, SimpleNamespace(site_xpos=jnp.array([[x, y, z]])), cup))
+    assert reward(0.5, 0.05, pic.INSERT_HEIGHT) == pytest.approx(0.0, abs=1e-7)
+    assert reward(0.51, 0.05, 0.05) == pytest.approx(-(0.01 + 0.05 - pic.INSERT_HEIGHT), abs=1e-6)
+    beside, z = 0.5 + pic.INNER_RADIUS + 0.01, pic.INSERT_HEIGHT + 0.005
+    path = (beside - 0.5) + (pic.RIM_HEIGHT - z) + (pic.RIM_HEIGHT - pic.INSERT_HEIGHT)
+    assert reward(beside, 0.05, z) == pytest.approx(-path, abs=1e-6)
+    assert reward(beside, 0.05, pic.RIM_HEIGHT + 0.001) > reward(beside, 0.05, z)
