@@ -120,6 +120,26 @@ def _progress(msg):
     sys.stderr.flush()
 
 
+def bc_progress_printer(n_seeds: int, steps: int, t0: float):
+    """The progress line of phase 1 (`Program.pretrain`'s callback): steps done, elapsed
+    time and the time left at the rate since the first report, which excludes the compile.
+    A step reported again (once per seed, should vmap call back per element) prints once."""
+    seen = {"last": 0, "first": None}
+
+    def report(step):
+        step, now = int(step), time.time()
+        if step <= seen["last"]:
+            return
+        if seen["first"] is None:
+            seen["first"] = (step, now)
+        s0, t_first = seen["first"]
+        left = (steps - step) * (now - t_first) / (step - s0) if step > s0 else None
+        seen["last"] = step
+        _progress(f"phase 1: BC pretraining {n_seeds} seed(s), step {step}/{steps}  "
+                  f"[{(now - t0) / 60:.1f} min" + (f", ~{left / 60:.1f} min left]" if left is not None else "]"))
+    return report
+
+
 def build_config(args, env) -> TrainConfig:
     method = "fish" if args.method == "reward-check" else args.method
     bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux, args.play_episodes,
@@ -171,7 +191,8 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     if missing:
         t0 = time.time()
         _progress(f"phase 1: BC pretraining {len(missing)} seed(s), {cfg.bc_steps} steps ...")
-        params, losses = jax.jit(jax.vmap(program.pretrain))(k_bc[np.array(missing)])
+        params, losses = jax.jit(jax.vmap(lambda k: program.pretrain(k, bc_progress_printer(
+            len(missing), cfg.bc_steps, t0))))(k_bc[np.array(missing)])
         jax.block_until_ready(params)
         for j, i in enumerate(missing):
             common.save_tree(paths[i], jax.tree.map(lambda x: x[j], (params, losses)),

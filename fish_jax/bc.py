@@ -131,7 +131,7 @@ def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e
 
 def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, batch_size: int = 64,
                 lr: float = 1e-4, pad: int = 4, aux_weight: float = 0.0, play_pixels=None, play_motion=None,
-                motion_weight: float = 0.0, play_batch: int = 0):
+                motion_weight: float = 0.0, play_batch: int = 0, progress=None, progress_every: int = 100):
     """BC on demos: pixels uint8[N, T+1, H, W, C], actions [N, T, A] -> (params, losses [steps]).
 
     Pairs (o_t, a_t) for t < T are sampled uniformly; a pure scan, vmappable over rng.
@@ -139,7 +139,10 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
     `motion_weight` weighs the pair-motion target (needs `model.motion_head`; `bc_loss`) on
     `play_batch` pairs of frames per step, each drawn from one episode of `play_pixels`
     uint8[E, T+1, H, W, C] with the robot's past motion `play_motion` [E, T+1, A]
-    (fish_jax.play).
+    (fish_jax.play).  `progress(step)`, if given, is called from inside the scan (a
+    `jax.debug.callback`: host side, values unchanged) after every `progress_every` steps;
+    the step is unbatched, so under vmap the pinned JAX calls it once per step (a printer
+    should still tolerate one call per batch element).
     """
     if aux_weight > 0 and not model.remaining_head:
         raise ValueError("aux_weight > 0 needs a BCPolicy with remaining_head=True")
@@ -156,7 +159,8 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
     if steps == 0:  # the initial (untrained) parameters, without building the update
         return state.params, jnp.zeros((0,))
 
-    def body(s, key):
+    def body(s, xs):
+        key, i = xs
         k1, k2 = jax.random.split(key)
         idx = jax.random.randint(k1, (batch_size,), 0, n * t)
         pairs = pair_motion = None
@@ -167,7 +171,9 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
             pair_motion = play_motion[e, t2] - play_motion[e, t1]
         s, loss = bc_update(s, model, obs[idx], acts[idx], k2, lr, pad, rem[idx], aux_weight, pairs, pair_motion,
                             motion_weight)
+        if progress is not None:
+            jax.lax.cond((i + 1) % progress_every == 0, lambda: jax.debug.callback(progress, i + 1), lambda: None)
         return s, loss
 
-    state, losses = jax.lax.scan(body, state, jax.random.split(k_loop, steps))
+    state, losses = jax.lax.scan(body, state, (jax.random.split(k_loop, steps), jnp.arange(steps)))
     return state.params, losses

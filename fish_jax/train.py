@@ -200,7 +200,7 @@ class Carry(NamedTuple):
 
 
 class Program(NamedTuple):
-    pretrain: Callable  # rng -> (bc_params, bc_losses)
+    pretrain: Callable  # (rng, progress=None) -> (bc_params, bc_losses); progress(step): bc.pretrain_bc
     init: Callable  # (rng, bc_params) -> (carry, context)
     rounds: Callable  # (carry, context, n, start=0) -> (carry, metrics stacked over n rounds)
     evaluate: Callable  # (context, actor_params | None, placements, with_frames=False) -> dict
@@ -317,7 +317,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     updates_per_round = config.episode_frames // config.frames_per_update
     capacity = max(config.rounds, 1) * P
 
-    def pretrain(rng):
+    def pretrain(rng, progress=None):
         if config.observation == "state":
             return {}, jnp.zeros((0,))
         play = {}
@@ -327,7 +327,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                         play_batch=config.bc_play_batch)
         return pretrain_bc(rng, model, demo_pixels, demo_actions, steps=config.bc_steps,
                            batch_size=config.bc_batch, lr=config.bc_lr, pad=config.bc_pad,
-                           aux_weight=config.bc_aux_weight, **play)
+                           aux_weight=config.bc_aux_weight, progress=progress, **play)
 
     def encode(bc_params, pixels):
         if config.observation == "state":

@@ -92,3 +92,18 @@ def test_aux_loss_adds_the_weighted_remaining_motion_error():
                                float(jnp.mean((a - acts) ** 2)), rtol=1e-5)
     with pytest.raises(ValueError, match="remaining_head"):
         pretrain_bc(jax.random.PRNGKey(0), BCPolicy(action_dim=2), pix, act, steps=1, aux_weight=1.0)
+
+
+def test_progress_reports_every_k_steps_and_leaves_the_result_unchanged():
+    pix, act = synthetic()
+    model = BCPolicy(action_dim=2, feature_dim=32, hidden=64)
+    seen = []
+    train = lambda k, progress=None: pretrain_bc(k, model, pix, act, steps=30, batch_size=8, pad=2,
+                                                 progress=progress, progress_every=10)
+    keys = jax.random.split(jax.random.PRNGKey(1), 2)
+    with_progress = jax.jit(jax.vmap(lambda k: train(k, seen.append)))(keys)
+    jax.effects_barrier()
+    plain = jax.jit(jax.vmap(train))(keys)
+    steps = [int(s) for s in seen]
+    assert sorted(set(steps)) == [10, 20, 30] and len(steps) in (3, 6)  # once per step, or per step and seed
+    jax.tree.map(np.testing.assert_array_equal, with_progress, plain)
