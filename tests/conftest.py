@@ -22,14 +22,3 @@ def peg_env():
 def peg_demos(peg_env):
     from envs.demos import collect_demos
     return collect_demos(peg_env)
-
-
-@pytest.fixture(scope="module")
-def cache(tmp_path_factory, peg_env, peg_demos):
-    """The CLI tests' cache dir, holding the session's demos (the same scripted rollouts);
-    one per test module, so a module's runs share its BC parameters."""
-    from envs.demos import save_demos
-    from experiments.common import demos_cache_path
-    path = str(tmp_path_factory.mktemp("cache"))
-    save_demos(demos_cache_path(peg_env, path), peg_demos)
-    return path

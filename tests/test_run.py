@@ -7,7 +7,19 @@ import pytest
 
 from experiments import common
 from experiments.run import main
-from tests.cli import TINY, fails, history
+
+TINY = ["--seeds", "2", "--frames", "80", "--parallel-envs", "2", "--bc-steps", "5", "--bc-batch", "8",
+        "--seed-frames", "40", "--ddpg-hidden", "32", "--ddpg-batch", "16", "--chunk", "1",
+        "--skip-reward-check"]
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory, peg_env, peg_demos):
+    """The CLI's cache dir, holding the session's demos (the same scripted rollouts)."""
+    from envs.demos import save_demos
+    path = str(tmp_path_factory.mktemp("cache"))
+    save_demos(common.demos_cache_path(peg_env, path), peg_demos)
+    return path
 
 
 @pytest.fixture(scope="module")
@@ -15,6 +27,11 @@ def full_run(tmp_path_factory, cache):
     out = str(tmp_path_factory.mktemp("full") / "run")
     res = main(TINY + ["--out", out, "--cache-dir", cache])
     return out, res
+
+
+def _history(out):
+    with open(os.path.join(out, "history.json")) as f:
+        return json.load(f)
 
 
 def test_tiny_run_outputs(full_run):
@@ -25,7 +42,7 @@ def test_tiny_run_outputs(full_run):
     for ck in ("phase1", "latest", "final"):
         assert os.path.isdir(os.path.join(out, "checkpoints", ck))
     assert len(res["success_per_seed"]) == 2 and 0 <= res["success_mean"] <= 1
-    h = history(out)
+    h = _history(out)
     assert len(h) == 2 and h[-1]["frames"] == [80, 80]
     assert h[-1]["updates"][0] == 20  # one update per 2 frames after the 40 seed frames
 
@@ -47,9 +64,9 @@ def test_resume_equals_uninterrupted_and_is_deterministic(full_run, tmp_path, ca
         main(TINY + ["--out", out, "--cache-dir", cache])
     assert e.value.code == 130 and calls["n"] == 1
     monkeypatch.setattr(common, "save_tree", real_save)
-    assert len(history(out)) == 1
+    assert len(_history(out)) == 1
     res = main(TINY + ["--out", out, "--cache-dir", cache, "--resume"])
-    assert history(out) == history(out_full)
+    assert _history(out) == _history(out_full)
     assert res["success_per_seed"] == res_full["success_per_seed"]
 
 
@@ -62,34 +79,43 @@ def test_eval_placements_file(full_run, tmp_path, cache):
     assert os.path.exists(os.path.join(out, "metrics_fresh.json"))
 
 
+def _fails(argv, capsys, match):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code != 0
+    err = capsys.readouterr().err
+    assert match in err, err
+    return err
+
+
 def test_bad_input(tmp_path, capsys, cache, full_run):
     out = str(tmp_path / "never")
-    fails(["--task", "nope", "--out", out], capsys, "peg_in_cup")
-    fails(["--method", "nope", "--out", out], capsys, "fish, openloop, vinn, bc")
-    fails(["--base", "nope", "--out", out], capsys, "invalid choice")
-    fails(["--bc-pad", "-1", "--out", out], capsys, "--bc-pad must be >= 0")
-    fails(["--bc-aux", "-1", "--out", out], capsys, "--bc-aux must be >= 0")
-    fails(["--encoder", "pooled", "--out", out], capsys, "invalid choice")
-    fails(["--encoder-filters", "0", "--out", out], capsys, "--encoder-filters must be >= 1")
-    fails(["--ot-dims", "2,x", "--out", out], capsys, "--ot-dims must be a comma list of integers")
-    fails(["--ot-dims", "2,99", "--out", out], capsys, "ot_dims must be")
-    fails(["--privileged", "agent,critic", "--out", out], capsys, "agent, base")
-    fails(["--privileged", "agent", "--observation", "state", "--out", out], capsys, "privileged throughout")
+    _fails(["--task", "nope", "--out", out], capsys, "peg_in_cup")
+    _fails(["--method", "nope", "--out", out], capsys, "fish, openloop, vinn, bc")
+    _fails(["--base", "nope", "--out", out], capsys, "invalid choice")
+    _fails(["--bc-pad", "-1", "--out", out], capsys, "--bc-pad must be >= 0")
+    _fails(["--bc-aux", "-1", "--out", out], capsys, "--bc-aux must be >= 0")
+    _fails(["--encoder", "pooled", "--out", out], capsys, "invalid choice")
+    _fails(["--encoder-filters", "0", "--out", out], capsys, "--encoder-filters must be >= 1")
+    _fails(["--ot-dims", "2,x", "--out", out], capsys, "--ot-dims must be a comma list of integers")
+    _fails(["--ot-dims", "2,99", "--out", out], capsys, "ot_dims must be")
+    _fails(["--privileged", "agent,critic", "--out", out], capsys, "agent, base")
+    _fails(["--privileged", "agent", "--observation", "state", "--out", out], capsys, "privileged throughout")
     assert not os.path.exists(out)
     existing = tmp_path / "existing"
     existing.mkdir()
     (existing / "x").write_text("keep")
-    fails(TINY + ["--out", str(existing)], capsys, "--resume")
+    _fails(TINY + ["--out", str(existing)], capsys, "--resume")
     bad = tmp_path / "bad.npy"
     np.save(bad, np.zeros((4, 3)))
-    err = fails(TINY + ["--out", out, "--eval-placements", str(bad)], capsys, "shape")
+    err = _fails(TINY + ["--out", out, "--eval-placements", str(bad)], capsys, "shape")
     assert len(err.strip().splitlines()) == 1
     far = tmp_path / "far.npy"
     np.save(far, np.full((2, 2), 0.5))
-    fails(TINY + ["--out", out, "--eval-placements", str(far)], capsys, "outside the region")
+    _fails(TINY + ["--out", out, "--eval-placements", str(far)], capsys, "outside the region")
     junk = tmp_path / "junk.npz"
     junk.write_text("not a zip")
-    err = fails(TINY + ["--out", out, "--demos", str(junk)], capsys, "not a readable")
+    err = _fails(TINY + ["--out", out, "--demos", str(junk)], capsys, "not a readable")
     assert len(err.strip().splitlines()) == 1
     assert not os.path.exists(out)
 
@@ -106,11 +132,11 @@ def test_corrupt_checkpoint_on_resume(full_run, tmp_path, cache, capsys):
                 fh.write(b"garbage")
     before = {os.path.join(r, f): open(os.path.join(r, f), "rb").read() for r, _, fs in os.walk(out) for f in fs}
     # Also a mismatched config: a different DDPG width cannot restore this checkpoint.
-    fails(TINY + ["--out", out, "--cache-dir", cache, "--resume"], capsys, "checkpoint")
+    _fails(TINY + ["--out", out, "--cache-dir", cache, "--resume"], capsys, "checkpoint")
     after = {os.path.join(r, f): open(os.path.join(r, f), "rb").read() for r, _, fs in os.walk(out) for f in fs}
     assert before == after
     argv = [a if a != "32" else "48" for a in TINY]
-    fails(argv + ["--out", out, "--cache-dir", cache, "--resume"], capsys, "different config")
+    _fails(argv + ["--out", out, "--cache-dir", cache, "--resume"], capsys, "different config")
 
 
 def test_nan_is_reported_with_seed_and_round(tmp_path, cache, capsys, full_run):
@@ -125,8 +151,66 @@ def test_nan_is_reported_with_seed_and_round(tmp_path, cache, capsys, full_run):
     with open(os.path.join(path, "meta.json")) as f:
         meta = json.load(f)
     common.save_tree(path, [np.full_like(raw[k], np.nan) for k in sorted(raw)], meta)
-    err = fails(TINY + ["--out", str(tmp_path / "nan"), "--cache-dir", poisoned], capsys, "non-finite")
+    err = _fails(TINY + ["--out", str(tmp_path / "nan"), "--cache-dir", poisoned], capsys, "non-finite")
     assert "seed 1" in err and "round 0" in err
+
+
+def test_reward_check_method_writes_its_outputs(tmp_path, cache, monkeypatch):
+    """The reward check end to end through the CLI (media included), at one placement."""
+    import functools
+    from experiments import pipeline, reward_check
+    monkeypatch.setattr(pipeline, "make_reward_check",
+                        functools.partial(reward_check.make_reward_check, n_placements=1, n_perturbed=1))
+    out = str(tmp_path / "rc")
+    argv = [a for a in TINY if a != "--skip-reward-check"]
+    res = main(argv[:argv.index("--seeds")] + ["--seeds", "0,"] + argv[argv.index("--seeds") + 2:]
+               + ["--method", "reward-check", "--out", out, "--cache-dir", cache])
+    for name in ("reward_check.json", "reward_check.png"):
+        assert os.path.exists(os.path.join(out, name)), name
+    with open(os.path.join(out, "reward_check.json")) as f:
+        summary = json.load(f)
+    assert set(res) >= {"pairwise_accuracy_mean", "spearman_mean"}
+    assert len(summary["per_seed"]) == 1 and summary["per_seed"][0]["pairs"] >= 0
+
+
+def test_interleaved_schedule(tmp_path, cache, capsys):
+    """--parallel-envs 1 --schedule interleaved: updates run inside the episode, same count."""
+    argv = [a for a in TINY]
+    argv[argv.index("--parallel-envs") + 1] = "1"
+    out = str(tmp_path / "inter")
+    main(argv + ["--schedule", "interleaved", "--out", out, "--cache-dir", cache, "--no-media"])
+    h = _history(out)
+    assert len(h) == 4 and [r["updates"][0] for r in h] == [0, 0, 10, 20]
+    assert all(np.isfinite(r["critic_loss"][0]) for r in h[2:])
+    bad_out = tmp_path / "x"
+    capsys.readouterr()  # drop the run's progress output
+    err = _fails(argv + ["--schedule", "interleaved", "--seed-frames", "10", "--out", str(bad_out),
+                         "--cache-dir", cache], capsys,
+                 "seed_frames >= one round's frames")
+    assert len(err.strip().splitlines()) == 1 and not bad_out.exists()
+
+
+def test_state_observation_diagnostic(tmp_path, cache, capsys):
+    """--observation state: privileged features for z, no phase 1 (nothing cached), no frames."""
+    out = str(tmp_path / "state")
+    before = sorted(os.listdir(os.path.join(cache, "peg_in_cup"))) if os.path.isdir(os.path.join(cache, "peg_in_cup")) else []
+    res = main(TINY + ["--observation", "state", "--reward", "oracle", "--out", out, "--cache-dir", cache])
+    assert 0 <= res["success_mean"] <= 1 and res["timing_s"]["phase1_bc"] < 1
+    with open(os.path.join(out, "config.json")) as f:
+        assert json.load(f)["observation"] == "state"
+    h = _history(out)
+    assert h[-1]["updates"][0] == 20 and all(np.isfinite(h[-1]["critic_loss"]))
+    assert not os.path.exists(os.path.join(out, "checkpoints", "phase1"))
+    assert os.path.exists(os.path.join(out, "learning_curve.png"))
+    assert not any(f.startswith("eval_rollouts") for f in os.listdir(out))
+    assert [f for f in sorted(os.listdir(os.path.join(cache, "peg_in_cup"))) if f.startswith("bc_")] == \
+        [f for f in before if f.startswith("bc_")]
+    capsys.readouterr()
+    _fails(TINY + ["--observation", "state", "--method", "reward-check", "--out", str(tmp_path / "x")], capsys,
+           "no meaning with --observation state")
+    err = _fails(TINY + ["--observation", "state", "--method", "bc", "--out", str(tmp_path / "y"),
+                         "--cache-dir", cache], capsys, "vinn or openloop")
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "x").exists() and not (tmp_path / "y").exists()
 
 
 def test_resume_config_check_tolerates_fields_added_since_at_their_defaults():
