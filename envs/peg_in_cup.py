@@ -169,7 +169,8 @@ class PegInCup(Task):
     def dense_reward(self, mjx_model, data, placement):
         """Minus the length of the tip's shortest path to the insertion point (privileged):
         the horizontal distance to the cup's axis plus the height above the insertion depth,
-        plus, when the tip is below the rim outside the cup, the climb back over the rim.
+        plus, when the tip is below the rim outside the cup, twice its depth below the rim
+        (the climb back over the rim, and the same distance down again).
         Split rather than Euclidean so that a horizontal error costs the same at approach
         height as at the rim (with one 3-d norm, a 2 cm miss 8.5 cm above the goal costs
         2 mm).  The over-the-rim term (session 17) makes a peg lowered beside the cup cost
