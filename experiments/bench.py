@@ -434,6 +434,8 @@ def main(argv=None):
                    "benchmarks_partial.json and BENCHMARKS_partial.md; the full run's files stay)")
     p.add_argument("--out", default=None, help="directory for the JSON and markdown (default: repo root)")
     p.add_argument("--e2e", action="store_true", help="FISH end to end (5 seeds) instead of 1-5")
+    p.add_argument("--cache-dir", default=None, help="with --e2e: an absent or empty directory for the run's "
+                   "phase-1 cache, kept afterwards (default: a temporary one)")
     args = p.parse_args(argv)
     root = os.path.join(os.path.dirname(__file__), "..")
     out = args.out or root
@@ -442,8 +444,11 @@ def main(argv=None):
         from experiments.run import main as run_main
         t0 = time.time()
         import tempfile
-        with tempfile.TemporaryDirectory() as cold_cache:  # end to end = demos and BC included
-            res = run_main(["--out", os.path.join(out, "runs", "bench-e2e"), "--overwrite", "--cache-dir", cold_cache])
+        if args.cache_dir and os.path.isdir(args.cache_dir) and os.listdir(args.cache_dir):
+            p.error(f"--cache-dir {args.cache_dir} is not empty: the end to end must build demos and BC itself")
+        with tempfile.TemporaryDirectory() as tmp:  # end to end = demos and BC included
+            res = run_main(["--out", os.path.join(out, "runs", "bench-e2e"), "--overwrite",
+                            "--cache-dir", args.cache_dir or tmp])
         res["wall_s"] = time.time() - t0
         with open(os.path.join(out, "bench_e2e.json"), "w") as f:
             json.dump(res, f, indent=2)
