@@ -27,3 +27,14 @@ def test_goal_status_and_kept_notes():
     assert any("8 vmapped" in l and "**not met**: 1.12x" in l for l in lines)
     text = markdown(res, "my notes\n")
     assert text.endswith(NOTES_MARKER + "\nmy notes\n")
+
+
+def test_e2e_refuses_a_cache_dir_that_is_not_empty(tmp_path, capsys):
+    import pytest
+    from experiments.bench import main
+    (tmp_path / "cache").mkdir()
+    (tmp_path / "cache" / "x").write_text("warm")
+    with pytest.raises(SystemExit) as e:
+        main(["--e2e", "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path)])
+    assert e.value.code != 0 and "not empty" in capsys.readouterr().err
+    assert not (tmp_path / "bench_e2e.json").exists()

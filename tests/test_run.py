@@ -173,24 +173,31 @@ def test_reward_check_method_writes_its_outputs(tmp_path, cache, monkeypatch):
     assert len(summary["per_seed"]) == 1 and summary["per_seed"][0]["pairs"] >= 0
 
 
-def test_interleaved_schedule(tmp_path, cache, capsys):
-    """--parallel-envs 1 --schedule interleaved: updates run inside the episode, same count."""
-    argv = [a for a in TINY]
+def _interleaved_argv():
+    argv = list(TINY)
     argv[argv.index("--parallel-envs") + 1] = "1"
+    return argv + ["--schedule", "interleaved"]
+
+
+@pytest.mark.slow  # its own compile of the P = 1 program (150 s under two workers)
+def test_interleaved_schedule(tmp_path, cache):
+    """--parallel-envs 1 --schedule interleaved: updates run inside the episode, same count."""
     out = str(tmp_path / "inter")
-    main(argv + ["--schedule", "interleaved", "--out", out, "--cache-dir", cache, "--no-media"])
+    main(_interleaved_argv() + ["--out", out, "--cache-dir", cache, "--no-media"])
     h = _history(out)
     assert len(h) == 4 and [r["updates"][0] for r in h] == [0, 0, 10, 20]
     assert all(np.isfinite(r["critic_loss"][0]) for r in h[2:])
+
+
+def test_interleaved_schedule_bad_seed_frames(tmp_path, cache, capsys):
     bad_out = tmp_path / "x"
-    capsys.readouterr()  # drop the run's progress output
-    err = _fails(argv + ["--schedule", "interleaved", "--seed-frames", "10", "--out", str(bad_out),
-                         "--cache-dir", cache], capsys,
+    err = _fails(_interleaved_argv() + ["--seed-frames", "10", "--out", str(bad_out), "--cache-dir", cache], capsys,
                  "seed_frames >= one round's frames")
     assert len(err.strip().splitlines()) == 1 and not bad_out.exists()
 
 
-def test_state_observation_diagnostic(tmp_path, cache, capsys):
+@pytest.mark.slow  # its own compile of the state-feature program (170 s under two workers)
+def test_state_observation_diagnostic(tmp_path, cache):
     """--observation state: privileged features for z, no phase 1 (nothing cached), no frames."""
     out = str(tmp_path / "state")
     before = sorted(os.listdir(os.path.join(cache, "peg_in_cup"))) if os.path.isdir(os.path.join(cache, "peg_in_cup")) else []
@@ -205,7 +212,9 @@ def test_state_observation_diagnostic(tmp_path, cache, capsys):
     assert not any(f.startswith("eval_rollouts") for f in os.listdir(out))
     assert [f for f in sorted(os.listdir(os.path.join(cache, "peg_in_cup"))) if f.startswith("bc_")] == \
         [f for f in before if f.startswith("bc_")]
-    capsys.readouterr()
+
+
+def test_state_observation_bad_input(tmp_path, cache, capsys):
     _fails(TINY + ["--observation", "state", "--method", "reward-check", "--out", str(tmp_path / "x")], capsys,
            "no meaning with --observation state")
     err = _fails(TINY + ["--observation", "state", "--method", "bc", "--out", str(tmp_path / "y"),

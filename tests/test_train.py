@@ -149,3 +149,19 @@ def test_deviation_view_doubles_the_agent_input(peg_env, peg_demos):
     assert ctx["demo_agent_views"].shape == (peg_demos.actions.shape[0], peg_demos.actions.shape[1] + 1, 64)
     ep = jax.eval_shape(program.rollout, ctx, carry.agent.actor, jnp.zeros((2, 2)), jax.random.PRNGKey(1))
     assert ep["demo_idx"].shape == (2,) and ep["a_r"].shape == (2, 20, 3)
+
+
+def test_interleaved_schedule_traces_with_the_rounds_update_count(peg_env):
+    """The interleaved schedule (P = 1, updates inside the episode) traces through `rounds`
+    with the same per-round metrics as the rounds schedule; the CLI run is a slow test."""
+    fns = common.env_fns(peg_env)._replace(obs=peg_env.state_features)
+    demos = Demos(pixels=jnp.zeros((3, 21, 8)), actions=jnp.zeros((3, 20, 3)))
+    shapes = {}
+    for schedule in ("rounds", "interleaved"):
+        cfg = TrainConfig(observation="state", frames=60, parallel_envs=1, seed_frames=20, schedule=schedule,
+                          ddpg=ddpg.DDPGConfig(hidden=8, batch_size=4))
+        program = make_train(fns, demos, cfg)
+        carry, ctx = jax.eval_shape(program.init, jax.random.PRNGKey(0), {})
+        carry, metrics = jax.eval_shape(lambda c, x: program.rounds(c, x, 2), carry, ctx)
+        shapes[schedule] = jax.tree.map(lambda a: a.shape, metrics)
+    assert shapes["interleaved"] == shapes["rounds"] and shapes["rounds"]["updates"] == (2,)
