@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from envs.demos import Demos, load_demos, save_demos
+from envs.demos import load_demos, save_demos
 
 
 def test_roundtrip(tmp_path, peg_env, peg_demos):
