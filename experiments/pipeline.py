@@ -20,7 +20,7 @@ from fish_jax.train import TrainConfig, make_train
 
 # Phase-1 recipe per task (defaults: 1000 steps, pad 4 and the dense head, the paper's);
 # see ARCHITECTURE.md, "BC recipe", "Encoder head" and "What the OT reward must see".
-BC_STEPS = {}  # steps per task (peg-in-cup: 1500 until session 18; ARCHITECTURE.md, "BC recipe")
+BC_STEPS = {}  # steps per task (peg-in-cup: 1500 through session 17; ARCHITECTURE.md, "BC recipe")
 BC_ENCODER = {"peg_in_cup": "keypoints"}  # encoder head per task
 BC_PAD = {("peg_in_cup", "dense"): 20}  # random-shift pad per (task, encoder head)
 BC_AUX = {"peg_in_cup": 1.0}  # weight of the remaining-motion target per task

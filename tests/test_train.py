@@ -151,7 +151,7 @@ def test_deviation_view_doubles_the_agent_input(peg_env, peg_demos):
     assert ep["demo_idx"].shape == (2,) and ep["a_r"].shape == (2, 20, 3)
 
 
-def test_interleaved_schedule_traces_with_the_rounds_update_count(peg_env):
+def test_interleaved_schedule_traces_with_the_rounds_metrics(peg_env):
     """The interleaved schedule (P = 1, updates inside the episode) traces through `rounds`
     with the same per-round metrics as the rounds schedule; the CLI run is a slow test."""
     fns = common.env_fns(peg_env)._replace(obs=peg_env.state_features)
