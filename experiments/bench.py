@@ -443,12 +443,13 @@ def main(argv=None):
     if args.e2e:
         from experiments.run import main as run_main
         t0 = time.time()
+        import contextlib
         import tempfile
         if args.cache_dir and os.path.isdir(args.cache_dir) and os.listdir(args.cache_dir):
             p.error(f"--cache-dir {args.cache_dir} is not empty: the end to end must build demos and BC itself")
-        with tempfile.TemporaryDirectory() as tmp:  # end to end = demos and BC included
-            res = run_main(["--out", os.path.join(out, "runs", "bench-e2e"), "--overwrite",
-                            "--cache-dir", args.cache_dir or tmp])
+        # end to end = demos and BC included: an empty cache, kept only when asked for
+        with (contextlib.nullcontext(args.cache_dir) if args.cache_dir else tempfile.TemporaryDirectory()) as cache:
+            res = run_main(["--out", os.path.join(out, "runs", "bench-e2e"), "--overwrite", "--cache-dir", cache])
         res["wall_s"] = time.time() - t0
         with open(os.path.join(out, "bench_e2e.json"), "w") as f:
             json.dump(res, f, indent=2)

@@ -121,21 +121,23 @@ def _progress(msg):
 
 
 def bc_progress_printer(n_seeds: int, steps: int, t0: float):
-    """The progress line of phase 1 (`Program.pretrain`'s callback): steps done, elapsed
-    time and the time left at the rate since the first report, which excludes the compile.
-    A step reported again (once per seed, should vmap call back per element) prints once."""
-    seen = {"last": 0, "first": None}
+    """The progress line of phase 1 (`Program.pretrain`'s callback), for seeds trained one
+    after another: seed, steps done, elapsed time and the time left at the rate since the
+    first report (which excludes the compile). A step at or below the last one reported
+    starts the next seed."""
+    seen = {"last": 0, "seed": 0, "first": None}
 
     def report(step):
         step, now = int(step), time.time()
         if step <= seen["last"]:
-            return
-        if seen["first"] is None:
-            seen["first"] = (step, now)
-        s0, t_first = seen["first"]
-        left = (steps - step) * (now - t_first) / (step - s0) if step > s0 else None
+            seen["seed"] += 1
         seen["last"] = step
-        _progress(f"phase 1: BC pretraining {n_seeds} seed(s), step {step}/{steps}  "
+        done = seen["seed"] * steps + step
+        if seen["first"] is None:
+            seen["first"] = (done, now)
+        d0, t_first = seen["first"]
+        left = (n_seeds * steps - done) * (now - t_first) / (done - d0) if done > d0 else None
+        _progress(f"phase 1: BC pretraining, seed {seen['seed'] + 1}/{n_seeds}, step {step}/{steps}  "
                   f"[{(now - t0) / 60:.1f} min" + (f", ~{left / 60:.1f} min left]" if left is not None else "]"))
     return report
 
@@ -191,8 +193,11 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     if missing:
         t0 = time.time()
         _progress(f"phase 1: BC pretraining {len(missing)} seed(s), {cfg.bc_steps} steps ...")
-        params, losses = jax.jit(jax.vmap(lambda k: program.pretrain(k, bc_progress_printer(
-            len(missing), cfg.bc_steps, t0))))(k_bc[np.array(missing)])
+        # Seeds one after another (lax.map), not vmapped: under vmap an encoder chunk holds
+        # every seed's images, past the cache it is sized for (0.78x the time per step, BENCHMARKS.md).
+        printer = bc_progress_printer(len(missing), cfg.bc_steps, t0)
+        params, losses = jax.jit(lambda ks: jax.lax.map(lambda k: program.pretrain(k, printer), ks))(
+            k_bc[np.array(missing)])
         jax.block_until_ready(params)
         for j, i in enumerate(missing):
             common.save_tree(paths[i], jax.tree.map(lambda x: x[j], (params, losses)),

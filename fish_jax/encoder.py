@@ -13,16 +13,16 @@ Why ``impl="fast"`` is fast on CPU (measured on 2 cores, batch 64):
     in L2 cache.  Chunked ``lax.conv`` has a catastrophically slow backward
     pass (its weight-gradient conv is a bad case), so it is not used here.
   * Every conv is written as ONE well-shaped matmul plus one fused
-    shifted-sum: activations are kept as a flat ``[rows, C]`` matrix with a
-    fixed row width of 42 pixels ("full width": columns that become invalid
-    are carried as garbage and cropped once at the end), so tap (di, dj) is a
-    contiguous row offset ``di*42 + dj``.  ``Y = X @ W[C, 9*O]`` and then
+    shifted-sum: activations are kept as a flat ``[rows, C]`` matrix of image
+    rows W pixels wide (the last kw-1 columns of a layer's output are invalid
+    and cropped before the next layer), so tap (di, dj) is a contiguous row
+    offset ``di*W + dj``.  ``Y = X @ W[C, 9*O]`` and then
     ``out[p] = sum_k Y[p + off_k, k*O:(k+1)*O]`` (XLA fuses the 9 slices+adds
     into a single loop).  Its backward (a custom VJP) is again two large-K
     matmuls: autodiff would split the weight gradient into nine thin dots.
   * The stride-2 first layer becomes a stride-1 2x2 conv after
-    space-to-depth (84x84xC -> 42x42x4C), which gives the uniform 42-wide
-    flat layout for all four layers.
+    space-to-depth (84x84xC -> 42x42x4C).  Each layer's output is cropped to its
+    valid pixels and re-flattened at its own width (41, 39, 37) for the next.
 All math is float32; outputs match ``impl="conv"`` to ~1e-5.
 
 ``head="keypoints"`` replaces flatten -> Dense -> LayerNorm -> tanh by a spatial softmax
@@ -137,19 +137,25 @@ def _flat_conv(x, w, b, row_width):
 
 
 def _fast_conv_stack(x, convs):
-    """x float [b, 84, 84, C] -> [b, 35, 35, 32] via the flat full-width formulation."""
+    """x float [b, 84, 84, C] -> [b, 35, 35, 32] via the flat formulation.
+
+    Each layer's output is cropped to its valid pixels and re-flattened at its own width
+    (41, 39, 37), so the next layer's matmul skips the invalid columns and rows: 0.91x
+    the time of one 42-wide layout for the stack's forward + backward, forward bitwise equal.
+    """
     bsz = x.shape[0]
     xs = _space_to_depth(x)
     hh, ww = xs.shape[1], xs.shape[2]
     h = xs.reshape(bsz * hh * ww, xs.shape[-1])
-    (w0, b0), rest = convs[0], convs[1:]
-    h = _flat_conv(h, _stride2_kernel_to_s2d(w0), b0, ww)
-    for w, bb in rest:
+    for i, (w, bb) in enumerate(convs):
+        w = _stride2_kernel_to_s2d(w) if i == 0 else w
         h = _flat_conv(h, w, bb, ww)
-    oh = hh - 1 - 2 * len(rest)
-    ow = ww - 1 - 2 * len(rest)
-    h = jnp.pad(h, ((0, bsz * hh * ww - h.shape[0]), (0, 0)))
-    return h.reshape(bsz, hh, ww, h.shape[-1])[:, :oh, :ow]
+        oh, ow = hh - w.shape[0] + 1, ww - w.shape[1] + 1
+        h = jnp.pad(h, ((0, bsz * hh * ww - h.shape[0]), (0, 0))).reshape(bsz, hh, ww, -1)[:, :oh, :ow]
+        hh, ww = oh, ow
+        if i < len(convs) - 1:
+            h = h.reshape(bsz * hh * ww, -1)
+    return h
 
 
 def spatial_softmax(h, inverse_temperature):
@@ -175,7 +181,7 @@ class Encoder(nn.Module):
     feature_dim: int = 512
     impl: str = "fast"
     num_filters: int = 32
-    chunk: int = 4
+    chunk: int = 2
     head: str = "dense"
     views: int = 1
 

@@ -231,3 +231,16 @@ def test_resume_config_check_tolerates_fields_added_since_at_their_defaults():
     assert config_differences({**old, "frames": 1000}, record) == {"frames"}
     assert config_differences({**record, "gone": 1}, record) == {"gone"}
     assert config_differences({k: v for k, v in record.items() if k != "seeds"}, record) == {"seeds"}
+
+
+def test_bc_progress_follows_seeds_trained_one_after_another(capsys):
+    import time
+    from experiments.pipeline import bc_progress_printer
+    report = bc_progress_printer(2, 200, time.time())
+    lines = []
+    for step in (100, 200, 100, 200):  # seed 1's steps, then seed 2's
+        report(step)
+        lines.append(capsys.readouterr().err.strip())
+    assert lines[0].startswith("phase 1: BC pretraining, seed 1/2, step 100/200") and "left" not in lines[0]
+    assert "seed 1/2, step 200/200" in lines[1] and "seed 2/2, step 100/200" in lines[2]
+    assert "seed 2/2, step 200/200" in lines[3] and "~0.0 min left" in lines[3]
