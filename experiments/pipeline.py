@@ -1,12 +1,14 @@
 """One experiment: phase 1 (cached), reward check, online rounds with checkpoints, evaluation, outputs."""
 from __future__ import annotations
 
+import concurrent.futures
 import csv
 import dataclasses
 import hashlib
 import json
 import os
 import sys
+import threading
 import time
 
 import jax
@@ -106,13 +108,45 @@ def program_key(record: dict, env, demos) -> str:
     return h.hexdigest()
 
 
-def compiled(key: str, tag: str, fn, *args):
-    """`jax.jit(fn)` lowered and compiled for `args`, reused for the same key, tag and argument shapes."""
+def _compile_key(key: str, tag: str, args) -> tuple:
     shapes = jax.tree.map(lambda x: (tuple(np.shape(x)), str(jnp.result_type(x))), args)
-    full = (key, tag, str(jax.tree.structure(args)), str(jax.tree.leaves(shapes)))
-    if full not in _COMPILED:
-        _COMPILED[full] = jax.jit(fn).lower(*args).compile()
-    return _COMPILED[full]
+    return key, tag, str(jax.tree.structure(args)), str(jax.tree.leaves(shapes))
+
+
+def compiled(key: str, tag: str, fn, *args):
+    """`jax.jit(fn)` lowered and compiled for `args`, reused for the same key, tag and argument
+    shapes (waiting for it if `compile_ahead` has it under way)."""
+    full = _compile_key(key, tag, args)
+    entry = _COMPILED.get(full)
+    if isinstance(entry, concurrent.futures.Future):
+        try:
+            entry = entry.result()
+        except Exception:  # compiled again here, where its error surfaces
+            entry = None
+    if entry is None:
+        entry = jax.jit(fn).lower(*args).compile()
+    _COMPILED[full] = entry
+    return entry
+
+
+def compile_ahead(jobs) -> None:
+    """Compile `jobs`, (key, tag, fn, args) tuples whose args may be `jax.ShapeDtypeStruct`s,
+    one after another in a background thread, for `compiled` to pick up. XLA compiles on
+    one core, outside the GIL, so the other core's work goes on meanwhile."""
+    todo = []
+    for key, tag, fn, args in jobs:
+        full = _compile_key(key, tag, args)
+        if full not in _COMPILED:
+            _COMPILED[full] = concurrent.futures.Future()
+            todo.append((_COMPILED[full], fn, args))
+
+    def work():
+        for future, fn, args in todo:
+            try:
+                future.set_result(jax.jit(fn).lower(*args).compile())
+            except BaseException as e:
+                future.set_exception(e)
+    threading.Thread(target=work, daemon=True).start()  # daemon: Ctrl-C need not wait for it
 
 
 def _progress(msg):
@@ -256,6 +290,26 @@ def run_experiment(args, env, demos, eval_placements):
     bc_params = {} if state_obs else phase1(program, cfg, env, demos, seeds, k_bc, cache_dir)
     timing["phase1_bc"] = time.time() - t0
 
+    key = program_key(record, env, demos)
+    init = jax.vmap(program.init, in_axes=(0, None) if state_obs else 0)
+    rounds_of = lambda n: lambda c, x, start: jax.vmap(lambda c, x: program.rounds(c, x, n, start))(c, x)
+    placements = env.eval_placements if eval_placements is None else eval_placements
+    fish = cfg.method == "fish"
+    final_eval = jax.vmap(lambda c, a: program.evaluate(c, a, jnp.asarray(placements), not state_obs),
+                          in_axes=(0, 0 if fish else None))
+    eval_tag = "final_eval" + hashlib.sha1(np.asarray(placements, np.float32).tobytes()).hexdigest()
+    ckpt_dir = os.path.join(out, "checkpoints")
+    latest = os.path.join(ckpt_dir, "latest")
+    resuming = args.resume and os.path.exists(latest)
+    if args.method != "reward-check" and not resuming:
+        # The online programs compile beside the reward check (a resumed carry is compiled
+        # for as loaded, below).
+        carry_like, ctx_like = jax.eval_shape(init, k_rl, bc_params)
+        chunks = {min(args.chunk, cfg.rounds), cfg.rounds % args.chunk} - {0}
+        compile_ahead([(key, "init", init, (k_rl, bc_params))]
+                      + [(key, f"rounds{n}", rounds_of(n), (carry_like, ctx_like, jnp.int32(0))) for n in sorted(chunks)]
+                      + [(key, eval_tag, final_eval, (ctx_like, carry_like.agent.actor if fish else None))])
+
     rc_summary = {"pairwise_accuracy_mean": None, "spearman_mean": None}
     rc_path = os.path.join(out, "reward_check.json")
     if args.method == "fish" and args.resume and os.path.exists(rc_path):
@@ -267,15 +321,11 @@ def run_experiment(args, env, demos, eval_placements):
     if args.method == "reward-check":
         return rc_summary
 
-    key = program_key(record, env, demos)
-    init = jax.vmap(program.init, in_axes=(0, None) if state_obs else 0)
     carry, ctx = compiled(key, "init", init, k_rl, bc_params)(k_rl, bc_params)
-    ckpt_dir = os.path.join(out, "checkpoints")
     meta = {"config": json.dumps(record, sort_keys=True)}
     history = []
     done_rounds = 0
-    latest = os.path.join(ckpt_dir, "latest")
-    if args.resume and os.path.exists(latest):
+    if resuming:
         def check(m):
             diff = config_differences(json.loads(m.get("config", "{}")), record)
             return f"its config differs in {sorted(diff)}" if diff else ""
@@ -292,8 +342,7 @@ def run_experiment(args, env, demos, eval_placements):
     while done_rounds < cfg.rounds:
         n = min(args.chunk, cfg.rounds - done_rounds)
         tc = time.time()  # a lookup once the chunk size has been compiled
-        run_n = lambda c, x, start, n=n: jax.vmap(lambda c, x: program.rounds(c, x, n, start))(c, x)
-        rounds_n = compiled(key, f"rounds{n}", run_n, carry, ctx, jnp.int32(0))
+        rounds_n = compiled(key, f"rounds{n}", rounds_of(n), carry, ctx, jnp.int32(0))
         compile_time += time.time() - tc
         carry, metrics = rounds_n(carry, ctx, jnp.int32(done_rounds))
         metrics = jax.tree.map(np.asarray, metrics)
@@ -324,12 +373,8 @@ def run_experiment(args, env, demos, eval_placements):
 
     # Final deterministic evaluation, all placements in parallel, every seed.
     t0 = time.time()
-    placements = env.eval_placements if eval_placements is None else eval_placements
-    actor = carry.agent.actor if cfg.method == "fish" else None
-    evaluate = compiled(key, "final_eval" + hashlib.sha1(np.asarray(placements, np.float32).tobytes()).hexdigest(),
-                        jax.vmap(lambda c, a: program.evaluate(c, a, jnp.asarray(placements), not state_obs),
-                                 in_axes=(0, 0 if actor is not None else None)), ctx, actor)
-    ev = jax.tree.map(np.asarray, evaluate(ctx, actor))
+    actor = carry.agent.actor if fish else None
+    ev = jax.tree.map(np.asarray, compiled(key, eval_tag, final_eval, ctx, actor)(ctx, actor))
     timing["final_eval"] = time.time() - t0
     timing["total"] = time.time() - t_start
     per_seed = ev["success"].mean(1)

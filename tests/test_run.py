@@ -244,3 +244,20 @@ def test_bc_progress_follows_seeds_trained_one_after_another(capsys):
     assert lines[0].startswith("phase 1: BC pretraining, seed 1/2, step 100/200") and "left" not in lines[0]
     assert "seed 1/2, step 200/200" in lines[1] and "seed 2/2, step 100/200" in lines[2]
     assert "seed 2/2, step 200/200" in lines[3] and "~0.0 min left" in lines[3]
+
+
+def test_compile_ahead_hands_compiled_its_program_and_retries_a_failed_one():
+    import jax
+    import jax.numpy as jnp
+    from experiments import pipeline
+    x = jnp.arange(4.0)
+    like = jax.ShapeDtypeStruct(x.shape, x.dtype)
+    double = lambda a: 2 * a
+    pipeline.compile_ahead([("test-key", "double", double, (like,))])
+    exe = pipeline.compiled("test-key", "double", lambda a: 3 * a, x)  # the compiled-ahead program, not this fn
+    np.testing.assert_array_equal(np.asarray(exe(x)), [0.0, 2.0, 4.0, 6.0])
+    assert pipeline.compiled("test-key", "double", double, x) is exe
+    bad = lambda a: a @ jnp.ones((3, 3))  # a shape error: the background compile fails
+    pipeline.compile_ahead([("test-key", "bad", bad, (like,))])
+    with pytest.raises(TypeError, match="dot_general"):  # raised again in the caller's thread
+        pipeline.compiled("test-key", "bad", bad, x)
