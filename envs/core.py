@@ -140,6 +140,11 @@ class Env:
         self.placement_high = np.asarray(task.placement_high, np.float32)
         width = self.image_size * (len(self.views) if self.full_width_views else 1)
         self.obs_shape = (self.image_size, width, 3 * self.frame_stack)
+        # reset and step as nested jits: every program of a run (demos, reward check, training
+        # rounds, evaluation) reuses their one traced jaxpr, and vmap its batched form, instead
+        # of re-tracing MJX's Python each time (ARCHITECTURE.md, "Tracing once").
+        self.reset = jax.jit(self.reset)
+        self.step = jax.jit(self.step)
 
     # -- pure functions -------------------------------------------------------------
     def render_frame(self, data: mjx.Data) -> jax.Array:

@@ -214,3 +214,25 @@ def test_dense_reward_is_minus_the_tips_path_to_the_insertion_point():
     path = (beside - 0.5) + (pic.RIM_HEIGHT - z) + (pic.RIM_HEIGHT - pic.INSERT_HEIGHT)
     assert reward(beside, 0.05, z) == pytest.approx(-path, abs=1e-6)
     assert reward(beside, 0.05, pic.RIM_HEIGHT + 0.001) > reward(beside, 0.05, z)
+
+
+def test_step_is_traced_once_per_process(monkeypatch):
+    """Env.step is a nested jit: a second use, here under the same vmap, reuses its jaxpr
+    instead of re-running MJX's Python (ARCHITECTURE.md, "Tracing once")."""
+    from mujoco import mjx
+    env = envs.make("peg_in_cup")  # a fresh env: nothing of its step traced yet
+    calls = {"n": 0}
+    real_step = mjx.step
+
+    def counting_step(*a, **k):
+        calls["n"] += 1
+        return real_step(*a, **k)
+
+    monkeypatch.setattr(mjx, "step", counting_step)
+    state = jax.eval_shape(jax.vmap(env.reset, in_axes=(None, 0)), jax.random.PRNGKey(0),
+                           jnp.asarray(env.eval_placements[:2]))
+    act = jnp.zeros((2, env.action_size))
+    twice = jax.vmap(lambda s, a: env.step(env.step(s, a), -a))
+    jax.eval_shape(twice, state, act)
+    jax.eval_shape(twice, state, act)
+    assert calls["n"] == 1
