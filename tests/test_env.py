@@ -14,12 +14,6 @@ OFFSET_SCALE = 0.2  # the residual's reach used by FISH (NOTES.md)
 
 
 @pytest.fixture(scope="module")
-def jitted(peg_env):
-    """peg_env's reset and step, compiled once for the module."""
-    return jax.jit(peg_env.reset), jax.jit(peg_env.step)
-
-
-@pytest.fixture(scope="module")
 def expert_runs(peg_env):
     """The expert on the eval placements then 50 sampled ones, in one batch (one compile)."""
     placements = jnp.concatenate([jnp.asarray(peg_env.eval_placements),
@@ -116,10 +110,10 @@ def test_random_bound_actions_stay_finite_and_in_scene(peg_env):
     assert bool((obs_mean > 10).all())
 
 
-def test_purity_and_vmap_equivalence(peg_env, jitted):
+def test_purity_and_vmap_equivalence(peg_env):
     p = jnp.asarray(peg_env.eval_placements[:4])
     key = jax.random.PRNGKey(0)
-    reset, step = jitted
+    reset, step = peg_env.reset, peg_env.step  # jitted by Env itself
     a = jnp.array([0.5, -0.3, -0.8])
     s1 = step(reset(key, p[0]), a)
     s2 = step(reset(key, p[0]), a)
@@ -134,16 +128,16 @@ def test_purity_and_vmap_equivalence(peg_env, jitted):
 
 def test_frame_stack():
     env = envs.make("peg_in_cup", frame_stack=3, image_size=32)
-    s0 = jax.jit(env.reset)(jax.random.PRNGKey(0), env.eval_placements[0])
+    s0 = env.reset(jax.random.PRNGKey(0), env.eval_placements[0])
     assert s0.obs.shape == (32, 32, 9) and s0.obs.dtype == jnp.uint8
-    s1 = jax.jit(env.step)(s0, jnp.array([1.0, 0.0, 0.0]))
+    s1 = env.step(s0, jnp.array([1.0, 0.0, 0.0]))
     np.testing.assert_array_equal(np.asarray(s1.obs[..., :6]), np.asarray(s0.obs[..., 3:]))
 
 
 def test_views_side_by_side_keep_the_image_shape():
     env = envs.make("peg_in_cup", views=("front", "side"), image_size=32)
     assert env.views == ("front", "side") and env.camera == "front"
-    s = jax.jit(env.reset)(jax.random.PRNGKey(0), env.eval_placements[0])
+    s = env.reset(jax.random.PRNGKey(0), env.eval_placements[0])
     assert s.obs.shape == (32, 32, 3) and s.obs.dtype == jnp.uint8
     from envs import render as R
     draw = jax.jit(lambda d: [R.render(env.mjx_model, d, c, 32, 32) for c in ("front", "side")])
@@ -152,7 +146,7 @@ def test_views_side_by_side_keep_the_image_shape():
     np.testing.assert_array_equal(np.asarray(s.obs), np.concatenate(halves, 1).astype(np.uint8))
     assert not np.array_equal(halves[0], halves[1])
     wide = envs.make("peg_in_cup", views=("front", "side"), image_size=32, full_width_views=True)
-    w = jax.jit(wide.reset)(jax.random.PRNGKey(0), env.eval_placements[0])
+    w = wide.reset(jax.random.PRNGKey(0), env.eval_placements[0])
     assert w.obs.shape == wide.obs_shape == (32, 64, 3)
     np.testing.assert_array_equal(np.asarray(w.obs), np.concatenate([front, side], 1).astype(np.uint8))
     with pytest.raises(ValueError, match="not found"):
@@ -161,13 +155,13 @@ def test_views_side_by_side_keep_the_image_shape():
         envs.make("peg_in_cup", views=("front", "side", "front"), image_size=32)
 
 
-def test_render_false_keeps_physics_and_blanks_pixels(peg_env, jitted):
+def test_render_false_keeps_physics_and_blanks_pixels(peg_env):
     blind = envs.make("peg_in_cup", render=False)
-    reset, step = jitted
+    reset, step = peg_env.reset, peg_env.step
     a = jnp.array([0.5, -0.3, -0.2])
     p = peg_env.eval_placements[2]
-    s, b = reset(jax.random.PRNGKey(0), p), jax.jit(blind.reset)(jax.random.PRNGKey(0), p)
-    s, b = step(s, a), jax.jit(blind.step)(b, a)
+    s, b = reset(jax.random.PRNGKey(0), p), blind.reset(jax.random.PRNGKey(0), p)
+    s, b = step(s, a), blind.step(b, a)
     np.testing.assert_array_equal(np.asarray(b.data.qpos), np.asarray(s.data.qpos))
     np.testing.assert_array_equal(np.asarray(blind.state_features(b)), np.asarray(peg_env.state_features(s)))
     assert b.obs.shape == s.obs.shape and not np.asarray(b.obs).any() and np.asarray(s.obs).any()
@@ -176,7 +170,7 @@ def test_render_false_keeps_physics_and_blanks_pixels(peg_env, jitted):
         collect_demos(blind)
 
 
-def test_api_surface(peg_env, jitted):
+def test_api_surface(peg_env):
     assert envs.TASKS == ("peg_in_cup",)
     e = peg_env
     assert e.action_size == 3 and e.episode_length == 20
@@ -184,7 +178,7 @@ def test_api_surface(peg_env, jitted):
     d = np.linalg.norm(e.eval_placements[:, None] - e.demo_placements[None], axis=-1)
     assert d.min() > 0.015  # disjoint from the demo placements
     np.testing.assert_array_equal(e.guide_mask, [1, 1, 0])
-    s = jitted[0](jax.random.PRNGKey(0), e.eval_placements[0])
+    s = e.reset(jax.random.PRNGKey(0), e.eval_placements[0])
     assert s.obs.shape == (84, 84, 3) and not bool(s.success) and int(s.t) == 0
     assert float(e.dense_reward(s)) < 0
 
@@ -217,8 +211,8 @@ def test_dense_reward_is_minus_the_tips_path_to_the_insertion_point():
 
 
 def test_step_is_traced_once_per_process(monkeypatch):
-    """Env.step is a nested jit: a second use, here under the same vmap, reuses its jaxpr
-    instead of re-running MJX's Python (ARCHITECTURE.md, "Tracing once")."""
+    """Env.step is a nested jit: a second use under the same vmap, and a second program,
+    reuse its jaxpr instead of re-running MJX's Python (ARCHITECTURE.md, "Tracing once")."""
     from mujoco import mjx
     env = envs.make("peg_in_cup")  # a fresh env: nothing of its step traced yet
     calls = {"n": 0}
@@ -234,5 +228,5 @@ def test_step_is_traced_once_per_process(monkeypatch):
     act = jnp.zeros((2, env.action_size))
     twice = jax.vmap(lambda s, a: env.step(env.step(s, a), -a))
     jax.eval_shape(twice, state, act)
-    jax.eval_shape(twice, state, act)
+    jax.eval_shape(jax.vmap(lambda s, a: env.step(s, 2 * a)), state, act)  # another program
     assert calls["n"] == 1
