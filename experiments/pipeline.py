@@ -154,26 +154,54 @@ def _progress(msg):
     sys.stderr.flush()
 
 
-def bc_progress_printer(n_seeds: int, steps: int, t0: float):
-    """The progress line of phase 1 (`Program.pretrain`'s callback), for seeds trained one
-    after another: seed, steps done, elapsed time and the time left at the rate since the
-    first report (which excludes the compile). A step at or below the last one reported
-    starts the next seed."""
-    seen = {"last": 0, "seed": 0, "first": None}
+def bc_progress_printer(n_seeds: int, steps: int, t0: float, at_a_time: int = 1):
+    """The progress line of phase 1 (`Program.pretrain`'s callback, called every k steps of
+    some seed, from any thread): seeds, steps done over all seeds, elapsed time and the time
+    left at the rate since the first report (which excludes the compile). Each report is
+    one seed's next k steps; k is the first step reported."""
+    lock = threading.Lock()
+    seen = {"done": 0, "every": None, "first": None}
+    total = n_seeds * steps
 
     def report(step):
-        step, now = int(step), time.time()
-        if step <= seen["last"]:
-            seen["seed"] += 1
-        seen["last"] = step
-        done = seen["seed"] * steps + step
-        if seen["first"] is None:
-            seen["first"] = (done, now)
-        d0, t_first = seen["first"]
-        left = (n_seeds * steps - done) * (now - t_first) / (done - d0) if done > d0 else None
-        _progress(f"phase 1: BC pretraining, seed {seen['seed'] + 1}/{n_seeds}, step {step}/{steps}  "
-                  f"[{(now - t0) / 60:.1f} min" + (f", ~{left / 60:.1f} min left]" if left is not None else "]"))
+        with lock:
+            now = time.time()
+            seen["every"] = seen["every"] or int(step)
+            seen["done"] = done = min(total, seen["done"] + seen["every"])
+            if seen["first"] is None:
+                seen["first"] = (done, now)
+            d0, t_first = seen["first"]
+            left = (total - done) * (now - t_first) / (done - d0) if done > d0 else None
+            _progress(f"phase 1: BC pretraining, {n_seeds} seed(s), {at_a_time} at a time, step {done}/{total}  "
+                      f"[{(now - t0) / 60:.1f} min" + (f", ~{left / 60:.1f} min left]" if left is not None else "]"))
     return report
+
+
+def map_on_threads(fn, items, workers: int) -> list:
+    """[fn(x) for x in items], `workers` at a time on daemon threads (a compiled JAX program
+    runs outside the GIL), in order; the first exception is raised in the caller."""
+    results, errors = [None] * len(items), []
+    queue = list(enumerate(items))[::-1]
+    lock = threading.Lock()
+
+    def work():
+        while not errors:
+            with lock:
+                if not queue:
+                    return
+                i, x = queue.pop()
+            try:
+                results[i] = fn(x)
+            except BaseException as e:  # noqa: BLE001 - handed to the caller
+                errors.append(e)
+    threads = [threading.Thread(target=work, daemon=True) for _ in range(max(1, min(workers, len(items))))]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    if errors:
+        raise errors[0]
+    return results
 
 
 def build_config(args, env) -> TrainConfig:
@@ -211,6 +239,10 @@ def config_record(args, cfg: TrainConfig, demos) -> dict:
     return json.loads(json.dumps(rec, default=float))
 
 
+# Phase 1 trains this many seeds at a time, one thread each (measured on 2 cores).
+BC_SEEDS_AT_A_TIME = 2
+
+
 def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     """BC params per seed, from the cache where present (keyed by task, seed, recipe, demos)."""
     digest = common.demos_digest(demos)
@@ -227,11 +259,17 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     if missing:
         t0 = time.time()
         _progress(f"phase 1: BC pretraining {len(missing)} seed(s), {cfg.bc_steps} steps ...")
-        # Seeds one after another (lax.map), not vmapped: under vmap an encoder chunk holds
-        # every seed's images, past the cache it is sized for (0.78x the time per step, BENCHMARKS.md).
-        printer = bc_progress_printer(len(missing), cfg.bc_steps, t0)
-        params, losses = jax.jit(lambda ks: jax.lax.map(lambda k: program.pretrain(k, printer), ks))(
-            k_bc[np.array(missing)])
+        # One compiled single-seed program, run for two seeds at a time on two threads: one
+        # seed's BC gains little from the second core (1.26x one core's speed), so five seeds
+        # two at a time take 0.74x the time of five in turn, each seed's result bitwise the
+        # same (BENCHMARKS.md, session 22; three or five at a time were no faster).  Not
+        # vmapped: under vmap an encoder chunk holds every seed's images, past the cache it
+        # is sized for.
+        workers = min(len(missing), BC_SEEDS_AT_A_TIME)
+        printer = bc_progress_printer(len(missing), cfg.bc_steps, t0, workers)
+        train_one = jax.jit(lambda k: program.pretrain(k, printer)).lower(k_bc[0]).compile()
+        out = map_on_threads(lambda i: jax.block_until_ready(train_one(k_bc[i])), missing, workers)
+        params, losses = jax.tree.map(lambda *x: jnp.stack(x), *out)
         jax.block_until_ready(params)
         for j, i in enumerate(missing):
             common.save_tree(paths[i], jax.tree.map(lambda x: x[j], (params, losses)),

@@ -233,17 +233,36 @@ def test_resume_config_check_tolerates_fields_added_since_at_their_defaults():
     assert config_differences({k: v for k, v in record.items() if k != "seeds"}, record) == {"seeds"}
 
 
-def test_bc_progress_follows_seeds_trained_one_after_another(capsys):
+def test_bc_progress_counts_the_steps_of_seeds_trained_at_the_same_time(capsys):
     import time
     from experiments.pipeline import bc_progress_printer
-    report = bc_progress_printer(2, 200, time.time())
+    report = bc_progress_printer(2, 200, time.time(), 2)
     lines = []
-    for step in (100, 200, 100, 200):  # seed 1's steps, then seed 2's
+    for step in (100, 100, 200, 200):  # the two seeds' reports, interleaved
         report(step)
         lines.append(capsys.readouterr().err.strip())
-    assert lines[0].startswith("phase 1: BC pretraining, seed 1/2, step 100/200") and "left" not in lines[0]
-    assert "seed 1/2, step 200/200" in lines[1] and "seed 2/2, step 100/200" in lines[2]
-    assert "seed 2/2, step 200/200" in lines[3] and "~0.0 min left" in lines[3]
+    assert lines[0].startswith("phase 1: BC pretraining, 2 seed(s), 2 at a time, step 100/400") and "left" not in lines[0]
+    assert "step 200/400" in lines[1] and "step 300/400" in lines[2] and "~" in lines[2]
+    assert "step 400/400" in lines[3] and "~0.0 min left" in lines[3]
+
+
+def test_map_on_threads_keeps_order_runs_at_once_and_raises_in_the_caller():
+    import threading
+    from experiments.pipeline import map_on_threads
+    both_started = threading.Barrier(2, timeout=10)  # fails unless two items run at the same time
+
+    def square(x):
+        both_started.wait()
+        return x * x
+    assert map_on_threads(square, [1, 2, 3, 4], 2) == [1, 4, 9, 16]
+
+    def fail_on_three(x):
+        if x == 3:
+            raise ValueError("three")
+        return x
+    with pytest.raises(ValueError, match="three"):
+        map_on_threads(fail_on_three, [1, 2, 3, 4], 2)
+    assert map_on_threads(fail_on_three, [], 2) == []
 
 
 def test_compile_ahead_hands_compiled_its_program_and_retries_a_failed_one():
