@@ -157,10 +157,10 @@ def _progress(msg):
 def bc_progress_printer(n_seeds: int, steps: int, t0: float, at_a_time: int = 1):
     """The progress line of phase 1 (`Program.pretrain`'s callback, called every k steps of
     some seed, from any thread): seeds, steps done over all seeds, elapsed time and the time
-    left at the rate since the first report (which excludes the compile). Each report is
-    one seed's next k steps; k is the first step reported."""
+    left at the rate since the first report of every seed running at once (which excludes
+    the compile). Each report is one seed's next k steps; k is the first step reported."""
     lock = threading.Lock()
-    seen = {"done": 0, "every": None, "first": None}
+    seen = {"done": 0, "reports": 0, "every": None, "first": None}
     total = n_seeds * steps
 
     def report(step):
@@ -168,11 +168,12 @@ def bc_progress_printer(n_seeds: int, steps: int, t0: float, at_a_time: int = 1)
             now = time.time()
             seen["every"] = seen["every"] or int(step)
             seen["done"] = done = min(total, seen["done"] + seen["every"])
-            if seen["first"] is None:
+            seen["reports"] += 1
+            if seen["first"] is None and seen["reports"] >= min(at_a_time, n_seeds):
                 seen["first"] = (done, now)
-            d0, t_first = seen["first"]
+            d0, t_first = seen["first"] or (done, now)
             left = (total - done) * (now - t_first) / (done - d0) if done > d0 else None
-            _progress(f"phase 1: BC pretraining, {n_seeds} seed(s), {at_a_time} at a time, step {done}/{total}  "
+            _progress(f"phase 1: BC pretraining, {n_seeds} seed(s), {at_a_time} at a time, {done}/{total} steps  "
                       f"[{(now - t0) / 60:.1f} min" + (f", ~{left / 60:.1f} min left]" if left is not None else "]"))
     return report
 

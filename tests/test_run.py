@@ -241,9 +241,11 @@ def test_bc_progress_counts_the_steps_of_seeds_trained_at_the_same_time(capsys):
     for step in (100, 100, 200, 200):  # the two seeds' reports, interleaved
         report(step)
         lines.append(capsys.readouterr().err.strip())
-    assert lines[0].startswith("phase 1: BC pretraining, 2 seed(s), 2 at a time, step 100/400") and "left" not in lines[0]
-    assert "step 200/400" in lines[1] and "step 300/400" in lines[2] and "~" in lines[2]
-    assert "step 400/400" in lines[3] and "~0.0 min left" in lines[3]
+    assert lines[0].startswith("phase 1: BC pretraining, 2 seed(s), 2 at a time, 100/400 steps") and "left" not in lines[0]
+    # the rate is timed from the report that has every running seed past its compile
+    assert "200/400 steps" in lines[1] and "left" not in lines[1]
+    assert "300/400 steps" in lines[2] and "min left" in lines[2]
+    assert "400/400 steps" in lines[3] and "~0.0 min left" in lines[3]
 
 
 def test_map_on_threads_keeps_order_runs_at_once_and_raises_in_the_caller():
