@@ -200,6 +200,7 @@ def bench_seeds(quick: bool) -> dict:
 
     import envs
     from experiments import common
+    from experiments.pipeline import map_on_threads
     from fish_jax.train import TrainConfig, make_train
     env = envs.make("peg_in_cup", image_size=84)
     demos = common.get_demos(env)
@@ -237,8 +238,19 @@ def bench_seeds(quick: bool) -> dict:
         many_c, compile_s = many[s]
         t_v = timed(lambda: jax.block_until_ready(many_c(keys, bcs)), 1, warmup=0)
         t_s = timed(lambda: [jax.block_until_ready(one_c(k, bc1)) for k in keys], 1, warmup=0)
-        res["by_S"][str(s)] = {"vmapped_s": t_v, "sequential_s": t_s, "compile_vmapped_s": compile_s,
-                               "ratio_vmapped_over_sequential": t_v["median"] / t_s["median"]}
+        row = {"vmapped_s": t_v, "sequential_s": t_s, "compile_vmapped_s": compile_s,
+               "ratio_vmapped_over_sequential": t_v["median"] / t_s["median"]}
+        # The same seeds as two groups at once, one thread each (phase 1's scheme): what a
+        # second core, which one program leaves mostly idle, adds.  Reuses a compiled program.
+        half = s // 2
+        if s % 2 == 0 and (half in many or half == 1):
+            group = many[half][0] if half in many else (lambda k, b: one_c(k[0], jax.tree.map(lambda x: x[0], b)))
+            halves = [(keys[i * half:(i + 1) * half], jax.tree.map(lambda x: x[i * half:(i + 1) * half], bcs))
+                      for i in range(2)]
+            t_g = timed(lambda: map_on_threads(lambda a: jax.block_until_ready(group(*a)), halves, 2), 1, warmup=0)
+            row.update(two_groups_on_threads_s=t_g, group_size=half,
+                       ratio_two_groups_over_sequential=t_g["median"] / t_s["median"])
+        res["by_S"][str(s)] = row
     return res
 
 
@@ -357,7 +369,10 @@ def goal_status(results: dict) -> list[str]:
     sd = results.get("seeds")
     if sd and "8" in sd["by_S"]:
         v = sd["by_S"]["8"]["ratio_vmapped_over_sequential"]
-        out.append(f"- 8 vmapped seeds <= 0.5x the time of 8 sequential: {verdict(v <= 0.5)}: {v:.2f}x.")
+        row = sd["by_S"]["8"]
+        two = (f" (as two vmapped groups of {row['group_size']} on two threads: "
+               f"{row['ratio_two_groups_over_sequential']:.2f}x)" if "group_size" in row else "")
+        out.append(f"- 8 vmapped seeds <= 0.5x the time of 8 sequential: {verdict(v <= 0.5)}: {v:.2f}x{two}.")
     return out
 
 
@@ -410,10 +425,13 @@ def markdown(results: dict, notes: str = "") -> str:
         detail = (f", P = {s['parallel_envs']}, {s['updates_per_seed']} updates at width {s['ddpg_hidden']}"
                   if "updates_per_seed" in s else "")
         L += [f"## Seeds: online program, {s['frames_per_seed']} frames per seed{detail} ({s['note']})", "",
-              "| S | vmapped s | sequential s | ratio |", "|---|---|---|---|"]
+              "| S | vmapped s | sequential s | ratio | two groups on two threads s | ratio |",
+              "|---|---|---|---|---|---|"]
         for k, row in s["by_S"].items():
+            two = (f"{row['two_groups_on_threads_s']['median']:.2f} (of {row['group_size']}) | "
+                   f"{row['ratio_two_groups_over_sequential']:.2f}" if "two_groups_on_threads_s" in row else "- | -")
             L.append(f"| {k} | {row['vmapped_s']['median']:.2f} | {row['sequential_s']['median']:.2f} | "
-                     f"{row['ratio_vmapped_over_sequential']:.2f} |")
+                     f"{row['ratio_vmapped_over_sequential']:.2f} | {two} |")
         L += ["", f"Compile (single seed): {s['compile_single_s']:.1f} s, not counted.", ""]
     rd = results.get("round")
     if rd:

@@ -21,11 +21,14 @@ def test_goal_status_and_kept_notes():
     res = {"machine": {"cpus": 2}, "ot": {"episodes": 1, "demos": 1, "dim": 2, "by_T": {"25": {
         "jax_ms_per_pair": {"median": 1.0, "min": 1.0, "max": 1.0}, "speedup_vs_pot": 31.0}}},
         "seeds": {"frames_per_seed": 1, "note": "x", "compile_single_s": 1.0, "by_S": {"8": {
-            "vmapped_s": {"median": 9.0}, "sequential_s": {"median": 8.0}, "ratio_vmapped_over_sequential": 1.125}}}}
+            "vmapped_s": {"median": 9.0}, "sequential_s": {"median": 8.0}, "ratio_vmapped_over_sequential": 1.125,
+            "two_groups_on_threads_s": {"median": 5.0}, "group_size": 4, "ratio_two_groups_over_sequential": 0.625}}}}
     lines = goal_status(res)
     assert any("OT >= 30x" in l and "**met**: 31.0x" in l for l in lines)
-    assert any("8 vmapped" in l and "**not met**: 1.12x" in l for l in lines)
+    assert any("8 vmapped" in l and "**not met**: 1.12x (as two vmapped groups of 4 on two threads: 0.62x)" in l
+               for l in lines)
     text = markdown(res, "my notes\n")
+    assert "| 8 | 9.00 | 8.00 | 1.12 | 5.00 (of 4) | 0.62 |" in text
     assert text.endswith(NOTES_MARKER + "\nmy notes\n")
 
 
