@@ -172,7 +172,11 @@ def bc_progress_printer(n_seeds: int, steps: int, t0: float, at_a_time: int = 1)
             if seen["first"] is None and seen["reports"] >= min(at_a_time, n_seeds):
                 seen["first"] = (done, now)
             d0, t_first = seen["first"] or (done, now)
-            left = (total - done) * (now - t_first) / (done - d0) if done > d0 else None
+            # re-estimated once every running seed has reported again (the rate in between
+            # would count one seed's steps over all seeds' time)
+            if done > d0 and seen["reports"] % at_a_time == 0:
+                seen["left"] = (total - done) * (now - t_first) / (done - d0)
+            left = seen.get("left")
             _progress(f"phase 1: BC pretraining, {n_seeds} seed(s), {at_a_time} at a time, {done}/{total} steps  "
                       f"[{(now - t0) / 60:.1f} min" + (f", ~{left / 60:.1f} min left]" if left is not None else "]"))
     return report

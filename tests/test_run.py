@@ -233,19 +233,24 @@ def test_resume_config_check_tolerates_fields_added_since_at_their_defaults():
     assert config_differences({k: v for k, v in record.items() if k != "seeds"}, record) == {"seeds"}
 
 
-def test_bc_progress_counts_the_steps_of_seeds_trained_at_the_same_time(capsys):
-    import time
-    from experiments.pipeline import bc_progress_printer
-    report = bc_progress_printer(2, 200, time.time(), 2)
+def test_bc_progress_counts_the_steps_of_seeds_trained_at_the_same_time(capsys, monkeypatch):
+    from experiments import pipeline
+    clock = iter([0.0, 10.0, 10.0, 20.0, 20.0, 30.0, 30.0])  # start, then two seeds every 10 s
+    report = pipeline.bc_progress_printer(2, 300, next(clock), 2)
+    monkeypatch.setattr(pipeline.time, "time", lambda: next(clock))
     lines = []
-    for step in (100, 100, 200, 200):  # the two seeds' reports, interleaved
+    for step in (100, 100, 200, 200, 300, 300):  # the two seeds' reports, interleaved
         report(step)
         lines.append(capsys.readouterr().err.strip())
-    assert lines[0].startswith("phase 1: BC pretraining, 2 seed(s), 2 at a time, 100/400 steps") and "left" not in lines[0]
-    # the rate is timed from the report that has every running seed past its compile
-    assert "200/400 steps" in lines[1] and "left" not in lines[1]
-    assert "300/400 steps" in lines[2] and "min left" in lines[2]
-    assert "400/400 steps" in lines[3] and "~0.0 min left" in lines[3]
+    monkeypatch.undo()
+    assert lines[0].startswith("phase 1: BC pretraining, 2 seed(s), 2 at a time, 100/600 steps") and "left" not in lines[0]
+    # the rate is timed from the report that has every running seed past its compile, and
+    # re-estimated when every running seed has reported again: 200 steps per 10 s
+    assert "200/600 steps" in lines[1] and "left" not in lines[1]
+    assert "300/600 steps" in lines[2] and "left" not in lines[2]
+    assert "400/600 steps  [0.3 min, ~0.2 min left]" in lines[3]
+    assert "500/600 steps  [0.5 min, ~0.2 min left]" in lines[4]  # the last estimate, kept
+    assert "600/600 steps  [0.5 min, ~0.0 min left]" in lines[5]
 
 
 def test_map_on_threads_keeps_order_runs_at_once_and_raises_in_the_caller():
