@@ -158,7 +158,12 @@ def bc_progress_printer(n_seeds: int, steps: int, t0: float, at_a_time: int = 1)
     """The progress line of phase 1 (`Program.pretrain`'s callback, called every k steps of
     some seed, from any thread): seeds, steps done over all seeds, elapsed time and the time
     left at the rate since the first report of every seed running at once (which excludes
-    the compile). Each report is one seed's next k steps; k is the first step reported."""
+    the compile). Each report is one seed's next k steps; k is the first step reported.
+    The estimate takes `at_a_time` seeds to run to the end, so when the seed count is not a
+    multiple of it, it reads low (up to about a quarter, 5 seeds 2 at a time) until the
+    last seed runs alone."""
+    if at_a_time < 1:
+        raise ValueError(f"at_a_time must be >= 1, got {at_a_time}")
     lock = threading.Lock()
     seen = {"done": 0, "reports": 0, "every": None, "first": None}
     total = n_seeds * steps
@@ -182,28 +187,47 @@ def bc_progress_printer(n_seeds: int, steps: int, t0: float, at_a_time: int = 1)
     return report
 
 
-def map_on_threads(fn, items, workers: int) -> list:
+def map_on_threads(fn, items, workers: int, interrupt_note: str | None = None) -> list:
     """[fn(x) for x in items], `workers` at a time on daemon threads (a compiled JAX program
-    runs outside the GIL), in order; the first exception is raised in the caller."""
+    runs outside the GIL), in order. After an error, or a KeyboardInterrupt in the caller,
+    no item starts; the running ones finish (a process that exits while XLA runs a program
+    aborts), `interrupt_note` is printed on an interrupt, and the exception is raised."""
     results, errors = [None] * len(items), []
     queue = list(enumerate(items))[::-1]
-    lock = threading.Lock()
+    lock, stop = threading.Lock(), threading.Event()
+    n = max(1, min(workers, len(items)))
+    began, exited = [threading.Event() for _ in range(n)], [threading.Event() for _ in range(n)]
 
-    def work():
-        while not errors:
-            with lock:
-                if not queue:
-                    return
-                i, x = queue.pop()
-            try:
-                results[i] = fn(x)
-            except BaseException as e:  # noqa: BLE001 - handed to the caller
-                errors.append(e)
-    threads = [threading.Thread(target=work, daemon=True) for _ in range(max(1, min(workers, len(items))))]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
+    def work(w):
+        began[w].set()  # before the first look at `stop`: the caller relies on this order
+        try:
+            while not stop.is_set():
+                with lock:
+                    if not queue:
+                        return
+                    i, x = queue.pop()
+                try:
+                    results[i] = fn(x)
+                except BaseException as e:  # noqa: BLE001 - handed to the caller
+                    errors.append(e)
+                    stop.set()
+        finally:
+            exited[w].set()
+    # Waits are on events, not Thread.join: CPython 3.11 marks a thread stopped when a
+    # KeyboardInterrupt cuts its join short, so a second join would return at once.
+    try:
+        for w in range(n):
+            threading.Thread(target=work, args=(w,), daemon=True).start()
+        for e in exited:
+            e.wait()
+    except BaseException:
+        stop.set()
+        if interrupt_note:
+            sys.stderr.write(interrupt_note + "\n")
+        for b, e in zip(began, exited):
+            if b.is_set():  # one that had not begun sees `stop` and takes no item
+                e.wait()
+        raise
     if errors:
         raise errors[0]
     return results
@@ -273,14 +297,18 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
         workers = min(len(missing), BC_SEEDS_AT_A_TIME)
         printer = bc_progress_printer(len(missing), cfg.bc_steps, t0, workers)
         train_one = jax.jit(lambda k: program.pretrain(k, printer)).lower(k_bc[0]).compile()
-        out = map_on_threads(lambda i: jax.block_until_ready(train_one(k_bc[i])), missing, workers)
-        params, losses = jax.tree.map(lambda *x: jnp.stack(x), *out)
-        jax.block_until_ready(params)
-        for j, i in enumerate(missing):
-            common.save_tree(paths[i], jax.tree.map(lambda x: x[j], (params, losses)),
-                             {"seed": seeds[i], "bc_steps": cfg.bc_steps})
+
+        save_lock = threading.Lock()  # one orbax save at a time (its thread safety is not documented)
+
+        def train_and_cache(i):  # each seed cached when done: an interrupt keeps every finished seed
+            params, losses = jax.block_until_ready(train_one(k_bc[i]))
+            with save_lock:
+                common.save_tree(paths[i], (params, losses), {"seed": seeds[i], "bc_steps": cfg.bc_steps})
+            return np.asarray(losses)
+        losses = map_on_threads(train_and_cache, missing, workers,
+                                "\ninterrupted: the seeds running in phase 1 finish and are cached first")
         _progress(f"phase 1: done in {time.time() - t0:.0f} s, final BC loss "
-                  f"{np.asarray(losses)[:, -50:].mean():.5f}\n")
+                  f"{np.stack(losses)[:, -50:].mean():.5f}\n")
     loaded = [common.load_tree(p, like)[0][0] for p in paths]  # (params, losses) -> params
     return jax.tree.map(lambda *x: jnp.stack(x), *loaded)
 

@@ -12,6 +12,7 @@ def test_bench_quick(tmp_path):
     assert data["ot"]["by_T"]["25"]["jax_ms_per_pair"]["median"] > 0
     assert all(v["median"] > 0 for v in data["render"]["jax_ms_per_frame"].values())
     assert data["seeds"]["by_S"]["2"]["vmapped_s"]["median"] > 0
+    assert data["seeds"]["by_S"]["2"]["two_groups_on_threads_s"]["median"] > 0
     assert all(v["median"] > 0 for v in data["round"]["ms"].values())
     assert data["ot"]["by_T"]["25"]["ott_solver_ms_per_pair"]["median"] > 0
 

@@ -251,6 +251,18 @@ def test_bc_progress_counts_the_steps_of_seeds_trained_at_the_same_time(capsys, 
     assert "400/600 steps  [0.3 min, ~0.2 min left]" in lines[3]
     assert "500/600 steps  [0.5 min, ~0.2 min left]" in lines[4]  # the last estimate, kept
     assert "600/600 steps  [0.5 min, ~0.0 min left]" in lines[5]
+    clock = iter([0.0, 10.0, 20.0, 30.0])  # one seed at a time: re-estimated at every report
+    report = pipeline.bc_progress_printer(1, 300, next(clock), 1)
+    monkeypatch.setattr(pipeline.time, "time", lambda: next(clock))
+    lines = []
+    for step in (100, 200, 300):
+        report(step)
+        lines.append(capsys.readouterr().err.strip())
+    monkeypatch.undo()
+    assert "1 seed(s), 1 at a time, 100/300 steps  [0.2 min]" in lines[0]
+    assert "200/300 steps  [0.3 min, ~0.2 min left]" in lines[1] and "~0.0 min left" in lines[2]
+    with pytest.raises(ValueError, match="at_a_time"):
+        pipeline.bc_progress_printer(1, 300, 0.0, 0)
 
 
 def test_map_on_threads_keeps_order_runs_at_once_and_raises_in_the_caller():
@@ -270,6 +282,39 @@ def test_map_on_threads_keeps_order_runs_at_once_and_raises_in_the_caller():
     with pytest.raises(ValueError, match="three"):
         map_on_threads(fail_on_three, [1, 2, 3, 4], 2)
     assert map_on_threads(fail_on_three, [], 2) == []
+    started = []
+
+    def record(x):
+        started.append(x)
+        return fail_on_three(x)
+    with pytest.raises(ValueError, match="three"):
+        map_on_threads(record, [3, 4, 5], 1)
+    assert started == [3]  # nothing starts after an error
+
+
+def test_map_on_threads_lets_running_items_finish_on_an_interrupt(capsys):
+    import signal
+    import threading
+    import time
+    from experiments.pipeline import map_on_threads
+    started, finished = [], []
+
+    def slow(x):
+        started.append(x)
+        if x == 1:
+            time.sleep(0.1)  # the caller is waiting
+            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)  # Ctrl-C meanwhile
+        time.sleep(0.5)
+        finished.append(x)
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            map_on_threads(slow, [1, 2, 3], 1, "waiting")
+    finally:
+        signal.signal(signal.SIGINT, old)
+    # the running items finished (waiting on Thread.join would have returned early), no other started
+    assert started == [1] and finished == [1]
+    assert "waiting" in capsys.readouterr().err
 
 
 def test_compile_ahead_hands_compiled_its_program_and_retries_a_failed_one():
