@@ -165,7 +165,7 @@ def bc_progress_printer(n_seeds: int, steps: int, t0: float, at_a_time: int = 1)
     if at_a_time < 1:
         raise ValueError(f"at_a_time must be >= 1, got {at_a_time}")
     lock = threading.Lock()
-    seen = {"done": 0, "reports": 0, "every": None, "first": None}
+    seen = {"done": 0, "reports": 0, "every": None, "first": None, "left": None}
     total = n_seeds * steps
 
     def report(step):
@@ -181,7 +181,7 @@ def bc_progress_printer(n_seeds: int, steps: int, t0: float, at_a_time: int = 1)
             # would count one seed's steps over all seeds' time)
             if done > d0 and seen["reports"] % at_a_time == 0:
                 seen["left"] = (total - done) * (now - t_first) / (done - d0)
-            left = seen.get("left")
+            left = seen["left"]
             _progress(f"phase 1: BC pretraining, {n_seeds} seed(s), {at_a_time} at a time, {done}/{total} steps  "
                       f"[{(now - t0) / 60:.1f} min" + (f", ~{left / 60:.1f} min left]" if left is not None else "]"))
     return report
