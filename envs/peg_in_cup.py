@@ -186,3 +186,12 @@ class PegInCup(Task):
         """Tip xyz, cup xy and the tip's horizontal offset from the cup, in decimetres."""
         tip = tip_position(data)
         return 10.0 * jnp.concatenate([tip, placement, tip[:2] - placement])
+
+
+@dataclasses.dataclass(frozen=True)
+class PegInCupOneDemo(PegInCup):
+    """Peg in a cup from one demonstration, at the region's centre: the test bed for FISH
+    from a single demo (seven of the paper's nine tasks have one).  The same scene, region
+    and evaluation placements as peg_in_cup (the nearest 2.2 cm from the demo's)."""
+    name: str = "peg_in_cup_one_demo"
+    demo_placements: np.ndarray = dataclasses.field(default_factory=lambda: np.array([[0.0, 0.0]]))

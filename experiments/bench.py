@@ -293,7 +293,7 @@ def bench_round(quick: bool) -> dict:
     res["ms"]["encode P x (T+1) frames (inside the rollout)"] = _per(
         timed(lambda: jax.block_until_ready(enc(frames)), reps), 1)
     feats = jax.random.normal(jax.random.PRNGKey(3), (P, T + 1, D))
-    view = make_ot_view(ctx["demo_feats"], cfg)  # as the training round does
+    view = make_ot_view(cfg, ctx.get("roles"))  # as the training round does
     ot = jax.jit(jax.vmap(lambda z: ot_rewards(view(z), view(ctx["demo_feats"]), cost=cfg.ot_cost)[0]))
     jax.block_until_ready(ot(feats))
     res["ms"]["OT rewards, P episodes"] = _per(timed(lambda: jax.block_until_ready(ot(feats)), reps), 1)

@@ -74,7 +74,8 @@ def main(argv=None):
     from experiments import common, pipeline
     from fish_jax.bc import BCPolicy
     from fish_jax.ot import ot_rewards
-    from fish_jax.train import TrainConfig, bc_policy, make_ot_view, make_train
+    from fish_jax.relational import keypoint_roles
+    from fish_jax.train import TrainConfig, bc_policy, make_ot_view, make_train, needs_roles
 
     p = argparse.ArgumentParser(prog="python -m experiments.near_miss", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -115,7 +116,8 @@ def main(argv=None):
     demo_state = jnp.asarray(demo_state_features(env, demos))
 
     relative_t = np.array([2, 5, 6, 7])  # tip height, tip - cup offset (decimetres), t / T
-    views = {"pixels": (make_ot_view(demo_z, cfg), z, demo_z),
+    roles = keypoint_roles(demo_z, z[:, 0, 0]) if needs_roles(cfg) else None  # first frames of these rollouts
+    views = {"pixels": (make_ot_view(cfg, roles), z, demo_z),
              # session 6: phase 2 with these as the OT features reached 1.00 on validation,
              "state, relative": (lambda f: f[..., relative_t], state, demo_state),
              # with all 8 (absolute places too) 0.68-0.70, the pixels' level.

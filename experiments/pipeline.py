@@ -234,11 +234,12 @@ def map_on_threads(fn, items, workers: int, interrupt_note: str | None = None) -
 
 
 def build_config(args, env) -> TrainConfig:
+    name = "peg_in_cup" if env.name == "peg_in_cup_one_demo" else env.name  # the same recipe
     method = "fish" if args.method == "reward-check" else args.method
-    bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux, args.play_episodes,
+    bc = bc_recipe(name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux, args.play_episodes,
                    args.encoder_filters)
-    ot = ot_recipe(env.name, bc["encoder"], args.observation, args.ot_features, args.ot_cost, args.ot_dims)
-    agent = agent_recipe(env.name, bc["encoder"], args.observation, args.agent_features, args.object_frame,
+    ot = ot_recipe(name, bc["encoder"], args.observation, args.ot_features, args.ot_cost, args.ot_dims)
+    agent = agent_recipe(name, bc["encoder"], args.observation, args.agent_features, args.object_frame,
                          args.base, env.task.base_policy)
     return TrainConfig(method=method, reward=args.reward,
                        frames=args.frames, **bc, **ot, **agent,
@@ -246,7 +247,7 @@ def build_config(args, env) -> TrainConfig:
                        seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,
                        privileged=args.privileged, views=len(env.views),
                        keypoints_per_view=args.keypoints_per_view,
-                       ddpg=ddpg_defaults(env.name).replace(batch_size=args.ddpg_batch,
+                       ddpg=ddpg_defaults(name).replace(batch_size=args.ddpg_batch,
                                                             **({"hidden": args.ddpg_hidden} if args.ddpg_hidden else {})))
 
 

@@ -15,7 +15,8 @@ from envs import Env
 from fish_jax import base as base_lib
 from fish_jax.bc import BCPolicy
 from fish_jax.ot import ot_rewards
-from fish_jax.train import TrainConfig, bc_policy, make_ot_view
+from fish_jax.relational import keypoint_roles
+from fish_jax.train import TrainConfig, bc_policy, make_ot_view, needs_roles
 
 
 def spearman(a, b) -> float:
@@ -37,11 +38,13 @@ def make_reward_check(env: Env, demo_pixels, demo_actions, config: TrainConfig, 
     def check(bc_params, rng):
         enc = lambda px: model.apply(bc_params, px, method=BCPolicy.encode)
         demo_feats = jax.vmap(enc)(demo_pixels)
-        view = make_ot_view(demo_feats, config)
-        demo_view = view(demo_feats)
         keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
         kp, ko = jax.random.split(rng)
         placements = env.sample_placements(kp, n_placements)
+        # keypoint roles as in training: the demos and first frames at other placements (these)
+        first = jax.vmap(lambda p: enc(env.reset(jax.random.PRNGKey(0), p).obs[None])[0])(placements)
+        view = make_ot_view(config, keypoint_roles(demo_feats, first) if needs_roles(config) else None)
+        demo_view = view(demo_feats)
         offsets = jax.random.uniform(ko, (n_placements, n_perturbed, env.action_size), minval=-1, maxval=1)
         offsets = offsets * mask * offset_scale * jnp.linspace(0.3, 1.0, n_perturbed)[None, :, None]
 

@@ -20,12 +20,25 @@ import time
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
 
 VALIDATION_SEED = 2027
+VALIDATION_SEEDS = "100,101"  # training seeds disjoint from the reported ones (0..4)
+MIN_DISTANCE = 0.02  # metres from every fixed evaluation placement
 
 
 def validation_placements(env, n=20):
+    """n placements drawn uniformly from the task's region by a fixed generator, each at
+    least MIN_DISTANCE from every fixed evaluation placement (rejection sampling)."""
     import numpy as np
     rng = np.random.default_rng(VALIDATION_SEED)
-    return rng.uniform(env.task.placement_low, env.task.placement_high, (n, len(env.task.placement_low)))
+    low, high = env.task.placement_low, env.task.placement_high
+    evals = np.asarray(env.eval_placements)
+    out = []
+    for _ in range(1000 * n):
+        p = rng.uniform(low, high)
+        if np.linalg.norm(evals - p, axis=-1).min() >= MIN_DISTANCE:
+            out.append(p)
+            if len(out) == n:
+                return np.stack(out)
+    raise ValueError(f"could not draw {n} placements {MIN_DISTANCE} m from every evaluation placement")
 
 
 def _parse_value(s):
@@ -47,7 +60,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg_in_cup")
-    p.add_argument("--seeds", default="0,1")
+    p.add_argument("--seeds", default=VALIDATION_SEEDS)
     p.add_argument("--reward", default="ot", choices=("ot", "oracle"))
     p.add_argument("--frames", type=int, default=2000)
     p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
@@ -64,19 +77,20 @@ def main(argv=None):
     seeds = [int(s) for s in args.seeds.split(",") if s]
     ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}
     top_over = {k: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if not k.startswith("ddpg.")}
-    recipe = pipeline.bc_recipe(env.name, *(top_over.pop(k, None) for k in ("bc_steps", "bc_pad", "encoder",
+    name = "peg_in_cup" if env.name == "peg_in_cup_one_demo" else env.name  # the same recipe
+    recipe = pipeline.bc_recipe(name, *(top_over.pop(k, None) for k in ("bc_steps", "bc_pad", "encoder",
                                                                              "bc_aux_weight", "play_episodes",
                                                                              "encoder_filters")))
-    recipe.update(pipeline.ot_recipe(env.name, recipe["encoder"], args.observation,
+    recipe.update(pipeline.ot_recipe(name, recipe["encoder"], args.observation,
                                      *(top_over.pop(k, None) for k in ("ot_features", "ot_cost", "ot_dims"))))
-    recipe.update(pipeline.agent_recipe(env.name, recipe["encoder"], args.observation,
+    recipe.update(pipeline.agent_recipe(name, recipe["encoder"], args.observation,
                                         *(top_over.pop(k, None) for k in ("agent_features", "object_frame", "base")),
                                         task_base=env.task.base_policy))
     cfg = TrainConfig(method="fish", reward=args.reward, frames=args.frames,
                       observation=args.observation, privileged=tuple(x for x in args.privileged.split(",") if x),
                       views=len(env.views),
                       **recipe,
-                      ddpg=pipeline.ddpg_defaults(env.name).replace(**ddpg_over)).replace(**top_over)
+                      ddpg=pipeline.ddpg_defaults(name).replace(**ddpg_over)).replace(**top_over)
     fns, train_demos = common.train_inputs(env, demos, cfg)
     fns = fns._replace(eval_placements=validation_placements(env))
     program = make_train(fns, train_demos, cfg)

@@ -43,23 +43,29 @@ PRIVILEGED = ("agent", "base")
 PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
 
 
-def object_reference(config: "TrainConfig", first_z):
-    """Where the relational views read the placed object: the episode's first frame's z
-    (`first_z`, broadcast against the frames') with object_frame="first", else None (each frame)."""
-    return first_z if config.object_frame == "first" else None
-
-
-def make_ot_view(demo_feats, config: "TrainConfig") -> Callable:
+def make_ot_view(config: "TrainConfig", roles=None) -> Callable:
     """What the OT reward compares, as `config` says: z -> z, z[..., ot_dims], or relational
-    keypoint features (roles from the demo features [N, T, D]); the same view applies to
-    rollout and demo features."""
+    keypoint features (`roles`: fish_jax.relational.keypoint_roles); the same view applies
+    to rollout and demo features."""
     if config.ot_features == "relational":
-        roles = keypoint_roles(demo_feats, views=config.views)
-        return lambda z: relational_features(z, roles, object_reference(config, z[..., :1, :]))
+        if roles is None:
+            raise ConfigError("ot_features='relational' needs keypoint roles")
+        return lambda z: relational_features(z, roles)
     if config.ot_dims is not None:
         idx = np.asarray(config.ot_dims)
         return lambda z: z[..., idx]
     return lambda z: z
+
+
+def needs_roles(config: "TrainConfig") -> bool:
+    """Whether `config`'s OT reward or agent view reads keypoint roles."""
+    return config.ot_features == "relational" or config.agent_features in ("relational", "deviation")
+
+
+def round_keys(rng):
+    """A round's keys (next carry key, placements, rollout, updates): one_round and the
+    first round's placements read in `init` split them alike."""
+    return jax.random.split(rng, 4)
 
 
 def with_demo_deviation(view, demo_views, demo_idx, t):
@@ -288,9 +294,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"unknown agent features {config.agent_features!r}; valid: {', '.join(AGENT_FEATURES)}")
     if config.agent_features != "z" and (config.observation != "pixels" or config.encoder != "keypoints"):
         raise ConfigError(f"agent_features={config.agent_features!r} needs the keypoint encoder")
-    if config.object_frame != "each" and "relational" not in (config.ot_features, config.agent_features):
-        raise ConfigError(f"object_frame={config.object_frame!r} applies to the relational views only: "
-                          f"set ot_features or agent_features to 'relational'")
+    if config.object_frame != "each":
+        raise ConfigError("object_frame must be 'each'")
     privileged = tuple(config.privileged)
     if any(p not in PRIVILEGED for p in privileged) or len(set(privileged)) != len(privileged):
         raise ConfigError(f"privileged must list distinct parts, got {privileged!r}; valid: {', '.join(PRIVILEGED)}")
@@ -336,18 +341,26 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         z = model.apply(bc_params, pixels.reshape((-1,) + pixels.shape[-3:]), method=BCPolicy.encode)
         return z.reshape(lead + (z.shape[-1],))
 
-    def make_context(bc_params):
+    def first_round_feats(bc_params, k_run):
+        """Features of the first online round's first frames (its placements, reset, before
+        any action): with the demos' first frames they show what the placement moves."""
+        placements = env_fns.sample_placements(round_keys(k_run)[1], P)
+        states = jax.vmap(env_fns.reset, in_axes=(None, 0))(jax.random.PRNGKey(0), placements)
+        return encode(bc_params, jax.vmap(env_fns.obs)(states))
+
+    def make_context(bc_params, k_run):
         demo_feats = encode(bc_params, demo_pixels)  # [N, T+1, D]
         keys, values = base_lib.demo_keys_values(jnp.asarray(demos.state, jnp.float32) if priv_base else demo_feats,
                                                  demo_actions)
         ctx = {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
-        if config.agent_features in ("relational", "deviation"):  # read off the demos once, not per step
-            roles = keypoint_roles(demo_feats, views=config.views)
-            demo_object = object_reference(config, demo_feats[:, :1])
-            scale = robot_offsets_scale(demo_feats, roles, demo_object)
+        if needs_roles(config):  # read once, not per step
+            roles = keypoint_roles(demo_feats, first_round_feats(bc_params, k_run))
+            ctx["roles"] = roles
+        if config.agent_features in ("relational", "deviation"):
+            scale = robot_offsets_scale(demo_feats, roles)
             ctx["agent_view"] = (roles, scale)
             if config.agent_features == "deviation":  # the demos' own relational views [N, T+1, D]
-                ctx["demo_agent_views"] = robot_offsets(demo_feats, roles, demo_object) / scale
+                ctx["demo_agent_views"] = robot_offsets(demo_feats, roles) / scale
         return ctx
 
     def agent_view(ctx, z, priv, z_first, t, demo_idx):
@@ -359,7 +372,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         if config.agent_features == "z":
             return z
         roles, scale = ctx["agent_view"]
-        view = robot_offsets(z, roles, object_reference(config, z_first)) / scale
+        view = robot_offsets(z, roles) / scale
         if config.agent_features == "deviation":
             return with_demo_deviation(view, ctx["demo_agent_views"], demo_idx, t)
         return view
@@ -430,7 +443,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     def episode_rewards(ctx, ep):
         if config.reward == "oracle":
             return ep["dense"]
-        view = make_ot_view(ctx["demo_feats"], config)
+        view = make_ot_view(config, ctx.get("roles"))
         demo_view = view(ctx["demo_feats"])
         frame_rewards, _ = jax.vmap(lambda z: ot_rewards(view(z), demo_view, cost=config.ot_cost))(ep["z"])
         return frame_rewards[:, 1:]  # the action at o_t is credited with o_{t+1}'s reward
@@ -443,7 +456,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
 
     def init(rng, bc_params):
         k_agent, k_run = jax.random.split(rng)
-        ctx = make_context(bc_params)
+        ctx = make_context(bc_params, k_run)
         agent = ddpg.agent_init(k_agent, dcfg, agent_dim, A)
         carry = Carry(k_run, agent, replay_init(capacity, T, agent_dim, A),
                       jnp.zeros(()), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
@@ -458,7 +471,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     def one_round(ctx, c: Carry, r):
         # r (the round index) comes unbatched from the scan, so under vmap over seeds the
         # per-update gate and the evaluation gate stay real branches, not selects.
-        rng, k_place, k_roll, k_upd = jax.random.split(c.rng, 4)
+        rng, k_place, k_roll, k_upd = round_keys(c.rng)
         placements = env_fns.sample_placements(k_place, P)
         allowed = updates_allowed(r)
         upd_keys = jax.random.split(k_upd, updates_per_round)

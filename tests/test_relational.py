@@ -30,20 +30,43 @@ def _demos(n=3, t=21, distractor=False):
     return jnp.asarray(np.concatenate(parts, 2), jnp.float32)  # [n, t, 6 or 7, 2]
 
 
-def test_roles_from_demos():
-    roles = keypoint_roles(_z(_demos()))
+def _firsts(n=12, distractor=False, seed=1):
+    """First frames [n, K, 2] at n other placements, matching `_demos`' scene: robot at home,
+    object keypoints displaced together, background still (the distractor on its own)."""
+    rng = np.random.default_rng(seed)
+    obj = rng.uniform(-0.5, 0.5, (n, 1, 2))
+    home = np.broadcast_to(np.array([[0.0, -0.8], [0.1, -0.8]]), (n, 2, 2))
+    objk = obj + np.array([[0.0, 0.0], [0.05, 0.0]])
+    bg = np.broadcast_to(np.array([[0.9, 0.9], [-0.9, 0.9]]), (n, 2, 2))
+    parts = [home, objk, bg] + ([rng.uniform(-0.5, 0.5, (n, 1, 2))] if distractor else [])
+    return jnp.asarray(np.concatenate(parts, 1), jnp.float32)
+
+
+def _check_roles(roles, distractor=False):
     robot, obj = np.asarray(roles.robot), np.asarray(roles.object)
     np.testing.assert_allclose(robot.sum(), 1.0, atol=1e-6)
     np.testing.assert_allclose(obj.sum(), 1.0, atol=1e-6)
     assert robot[:2].min() > 0.3 and robot[2:].max() < 1e-5
-    assert obj[2:4].min() > 0.3 and obj[[0, 1, 4, 5]].max() < 1e-5
-    # A keypoint that differs between the demos' first frames but not as the robot's end
-    # point does (spread across first frames was session 6's object score) is no object.
-    roles = keypoint_roles(_z(_demos(distractor=True)))
-    obj = np.asarray(roles.object)
-    assert obj[6] < 1e-5 and obj[2:4].min() > 0.3
-    with pytest.raises(ValueError, match="N >= 2"):
+    others = [0, 1, 4, 5] + ([6] if distractor else [])
+    assert obj[2:4].min() > 0.3 and obj[others].max() < 1e-5
+
+
+@pytest.mark.parametrize("n_demos", [1, 3])
+def test_roles_from_one_or_several_demos_and_first_frames(n_demos):
+    _check_roles(keypoint_roles(_z(_demos(n_demos)), _z(_firsts())))
+    # A keypoint that jumps between places on its own, not with the object's group, is no object.
+    _check_roles(keypoint_roles(_z(_demos(n_demos, distractor=True)), _z(_firsts(distractor=True))), True)
+
+
+def test_roles_from_several_demos_alone():
+    _check_roles(keypoint_roles(_z(_demos(4))))
+
+
+def test_roles_need_two_placements():
+    with pytest.raises(ValueError, match=">= 2 placements"):
         keypoint_roles(_z(_demos())[:1])
+    with pytest.raises(ValueError, match="first_feats"):
+        keypoint_roles(_z(_demos()), _z(_firsts())[:, :3])
 
 
 def test_features_see_the_relation_not_the_place():
@@ -82,56 +105,3 @@ def test_robot_offsets_scale_gives_unit_rms_on_the_demo_frames():
     np.testing.assert_allclose(np.sqrt(np.mean(demo[..., [0, 1, 6, 7]] ** 2)), 1.0, rtol=1e-5)  # robot coords
     raw = np.asarray(robot_offsets(z, roles))
     np.testing.assert_allclose(demo * np.sqrt(np.mean(raw[..., [0, 1, 6, 7]] ** 2)), raw, atol=1e-5)
-
-
-def test_object_read_at_the_first_frame_ignores_later_drift_of_the_object_keypoints():
-    """Late in an episode the object's keypoints can be pulled towards the robot covering
-    the object; with the centroid from the episode's first frame the features do not move."""
-    kp = _demos()
-    roles = keypoint_roles(_z(kp))
-    episode = kp[0]  # [T, K, 2]
-    drifted = episode.at[12:, 2:4].add(jnp.array([0.05, 0.03]))  # object keypoints drift late
-    first = lambda e: relational_features(_z(e), roles, _z(e)[..., :1, :])
-    np.testing.assert_allclose(np.asarray(first(drifted)), np.asarray(first(episode)), atol=1e-6)
-    each = relational_features(_z(drifted), roles) - relational_features(_z(episode), roles)
-    assert float(jnp.abs(each[12:]).max()) > 0.02 and float(jnp.abs(each[:12]).max()) < 1e-6
-    # The object standing still, first-frame and per-frame centroids agree.
-    np.testing.assert_allclose(np.asarray(first(episode)), np.asarray(relational_features(_z(episode), roles)),
-                               atol=1e-6)
-    off = robot_offsets(_z(drifted), roles, _z(drifted)[:1])
-    np.testing.assert_allclose(np.asarray(off), np.asarray(robot_offsets(_z(episode), roles)), atol=1e-6)
-    scale = robot_offsets_scale(_z(kp), roles, _z(kp)[:, :1])
-    np.testing.assert_allclose(float(scale), float(robot_offsets_scale(_z(kp), roles)), rtol=1e-6)
-
-
-def _two_view_demos(n=3, t=21):
-    """The scene of `_demos` seen by two cameras side by side: view 0 (x < 0) holds robot
-    keypoint 0 and object keypoint 1, view 1 (x >= 0) robot keypoint 2, object keypoint 3
-    and a background keypoint 4.  The object's place maps differently into each view, as
-    a second camera's would."""
-    rng = np.random.default_rng(1)
-    obj = rng.uniform(-1, 1, (n, 2))
-    frac = np.linspace(0, 1, t)[None, :, None]
-    cup0 = np.stack([-0.5 + 0.2 * obj[:, 0], 0.3 * obj[:, 1]], -1)[:, None]  # [n, 1, 2]
-    cup1 = np.stack([0.5 + 0.2 * obj[:, 1], 0.2 * obj[:, 0]], -1)[:, None]
-    home0, home1 = np.array([-0.5, -0.8]), np.array([0.5, -0.8])
-    kp = np.stack([np.broadcast_to(home0 + frac * (cup0 - home0), (n, t, 2)), np.broadcast_to(cup0, (n, t, 2)),
-                   np.broadcast_to(home1 + frac * (cup1 - home1), (n, t, 2)), np.broadcast_to(cup1, (n, t, 2)),
-                   np.broadcast_to(np.array([0.8, 0.8]), (n, t, 2))], 2)
-    return jnp.asarray(kp, jnp.float32)
-
-
-def test_two_views_pair_each_keypoint_with_its_own_views_object():
-    kp = _two_view_demos()
-    roles = keypoint_roles(_z(kp), views=2)
-    np.testing.assert_array_equal(np.asarray(roles.view), [0, 0, 1, 1, 1])
-    np.testing.assert_allclose(np.asarray(roles.object), [0, 1, 0, 1, 0], atol=1e-6)  # sums to 1 per view
-    assert np.asarray(roles.robot)[[0, 2]].min() > 0.3 and np.asarray(roles.robot)[[1, 3, 4]].max() < 1e-6
-    off = np.asarray(robot_offsets(_z(kp), roles)).reshape(kp.shape[:2] + (2, 5)).transpose(0, 1, 3, 2)
-    np.testing.assert_allclose(off[:, -1], 0.0, atol=1e-6)  # each robot keypoint ends on its view's object
-    np.testing.assert_allclose(off[:, 0, 2], np.asarray(np.array([0.5, -0.8]) - kp[:, 0, 3]), atol=1e-6)
-    # one view (the default) makes no view assignment
-    single = keypoint_roles(_z(kp))
-    assert single.view is None
-    with pytest.raises(ValueError, match="views"):
-        keypoint_roles(_z(kp), views=0)
