@@ -106,7 +106,7 @@ class Env:
         # state (the state diagnostic), where the ray caster would be wasted work.
         self.render = bool(render)
         # Hard shadows from the scene's lights, as MuJoCo's renderer draws them (a depth
-        # cue for a single external camera).  Off by default: session 10's probe found
+        # cue for a single external camera).  Off by default: a probe found
         # the BC encoder no better at locating the peg with them (ARCHITECTURE.md).
         self.shadows = bool(shadows)
         self.views = tuple(views) if views else (task.camera,)

@@ -173,7 +173,7 @@ class PegInCup(Task):
         (the climb back over the rim, and the same distance down again).
         Split rather than Euclidean so that a horizontal error costs the same at approach
         height as at the rim (with one 3-d norm, a 2 cm miss 8.5 cm above the goal costs
-        2 mm).  The over-the-rim term (session 17) makes a peg lowered beside the cup cost
+        2 mm).  The over-the-rim term (docs/dense-reward.md) makes a peg lowered beside the cup cost
         what it takes to undo; without it that was a local optimum of the oracle reward,
         2-3 cm from the axis and worth only that."""
         tip = tip_position(data)

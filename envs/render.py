@@ -286,7 +286,7 @@ def _ray_params(model, data, geoms: np.ndarray, origin, dirs):
 
 
 # The primary cast runs over the pixels in this many sequential chunks (`lax.map`), when
-# they divide evenly.  Measured side by side (peg-in-cup, session 12): 2 chunks cut the
+# they divide evenly.  Measured side by side (peg-in-cup, docs/renderer.md): 2 chunks cut the
 # time per frame by 15-20% at batch 16 and by about a third at batch 256 against one
 # pass; 3, 4, 6 or 12 chunks gained less.
 PIXEL_CHUNKS = 2

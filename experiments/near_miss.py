@@ -118,7 +118,7 @@ def main(argv=None):
     relative_t = np.array([2, 5, 6, 7])  # tip height, tip - cup offset (decimetres), t / T
     roles = keypoint_roles(demo_z, z[:, 0, 0]) if needs_roles(cfg) else None  # first frames of these rollouts
     views = {"pixels": (make_ot_view(cfg, roles), z, demo_z),
-             # session 6: phase 2 with these as the OT features reached 1.00 on validation,
+             # docs/ot-features.md: phase 2 with these as the OT features reached 1.00 on validation,
              "state, relative": (lambda f: f[..., relative_t], state, demo_state),
              # with all 8 (absolute places too) 0.68-0.70, the pixels' level.
              "state, all 8": (lambda f: f, state, demo_state)}

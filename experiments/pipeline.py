@@ -22,7 +22,7 @@ from fish_jax.train import TrainConfig, make_train
 
 # Phase-1 recipe per task (defaults: 1000 steps, pad 4 and the dense head, the paper's);
 # see ARCHITECTURE.md, "BC recipe", "Encoder head" and "What the OT reward must see".
-BC_STEPS = {}  # steps per task (peg-in-cup: 1500 through session 17; ARCHITECTURE.md, "BC recipe")
+BC_STEPS = {}  # steps per task (peg-in-cup: 1500 until 2026-12-17; docs/bc-steps.md)
 BC_ENCODER = {"peg_in_cup": "keypoints"}  # encoder head per task
 BC_PAD = {("peg_in_cup", "dense"): 20}  # random-shift pad per (task, encoder head)
 BC_AUX = {"peg_in_cup": 1.0}  # weight of the remaining-motion target per task
@@ -292,7 +292,7 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
         # One compiled single-seed program, run for two seeds at a time on two threads: one
         # seed's BC gains little from the second core (1.26x one core's speed), so five seeds
         # two at a time take 0.74x the time of five in turn, each seed's result bitwise the
-        # same (BENCHMARKS.md, session 22; three or five at a time were no faster).  Not
+        # same (docs/phase1-threads.md; three or five at a time were no faster).  Not
         # vmapped: under vmap an encoder chunk holds every seed's images, past the cache it
         # is sized for.
         workers = min(len(missing), BC_SEEDS_AT_A_TIME)

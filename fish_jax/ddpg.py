@@ -3,7 +3,7 @@
 Executed action: clip(a_b + offset_scale * a_r, -1, 1), where a_r is the masked actor
 output plus masked, clipped Gaussian noise (what the critic sees).  Critic: clipped
 double Q with n-step targets from the replay, soft target update.  Stabilisers against
-the early critic driving offsets to the bounds (NOTES.md): a small last actor layer, a
+the early critic driving offsets to the bounds: a small last actor layer, a
 critic warm-up (no actor updates for the first `critic_warmup` updates), delayed actor
 updates (every `actor_delay` updates, TD3-style) and a separate actor learning rate.
 """
@@ -20,7 +20,7 @@ from flax import struct
 
 @struct.dataclass
 class DDPGConfig:
-    """Defaults follow the authors' code (NOTES.md) unless noted; static fields shape the program."""
+    """Defaults follow the authors' code unless noted; static fields shape the program."""
     offset_scale: float = 0.2
     actor_lr: float = 1e-4
     critic_lr: float = 1e-4

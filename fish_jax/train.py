@@ -138,7 +138,7 @@ class TrainConfig:
     views: int = struct.field(pytree_node=False, default=1)
     # With several views, the keypoint encoder's conv stack runs on each view alone and
     # each channel gives one keypoint per view (fish_jax.encoder); False: one spatial
-    # softmax over the whole side-by-side image (session 14's).
+    # softmax over the whole side-by-side image.
     keypoints_per_view: bool = struct.field(pytree_node=False, default=False)
     # "pixels": features from the BC encoder; "state": the env's `obs` already returns
     # privileged features, used as z as they are (a perception-free diagnostic; no phase 1).

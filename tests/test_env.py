@@ -10,7 +10,7 @@ import pytest
 import envs
 from envs import peg_in_cup as pic
 
-OFFSET_SCALE = 0.2  # the residual's reach used by FISH (NOTES.md)
+OFFSET_SCALE = 0.2  # the residual's reach used by FISH (the authors' offset scale)
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,7 @@ TINY = ["--seeds", "2", "--frames", "80", "--parallel-envs", "2", "--bc-steps", 
 
 @pytest.fixture(scope="module")
 def cache(tmp_path_factory, peg_env, peg_demos):
-    """The CLI's cache dir, holding the session's demos (the same scripted rollouts)."""
+    """The CLI's cache dir, holding conftest's demos (the same scripted rollouts)."""
     from envs.demos import save_demos
     path = str(tmp_path_factory.mktemp("cache"))
     save_demos(common.demos_cache_path(peg_env, path), peg_demos)
