@@ -49,6 +49,9 @@ class Task:
     # (name, "<camera .../>") pairs put into the scene only when a view asks for them, so
     # the default scene (and every number computed on it) stays as it was
     extra_cameras: tuple = ()
+    # The paper's per-task schedule: online frames before the first update, BC steps.
+    seed_frames: int = 260
+    bc_steps: int = 1000
 
     def apply_placement(self, mj_model, mjx_model, data: mjx.Data, placement) -> mjx.Data:
         raise NotImplementedError

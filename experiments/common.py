@@ -12,9 +12,15 @@ import numpy as np
 
 from envs import Env
 from envs.demos import collect_demos, load_demos, save_demos
+from fish_jax.recipes import TaskFacts
 from fish_jax.train import Demos, EnvFns
 
 DEFAULT_CACHE = os.environ.get("FISH_JAX_CACHE", os.path.join(os.path.dirname(__file__), "..", "cache"))
+
+
+def task_facts(env: Env) -> TaskFacts:
+    """What the paper sets per task and a recipe reads, off the env's Task."""
+    return TaskFacts(base_policy=env.task.base_policy, seed_frames=env.task.seed_frames, bc_steps=env.task.bc_steps)
 
 
 def env_fns(env: Env) -> EnvFns:

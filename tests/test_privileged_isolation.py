@@ -1,0 +1,29 @@
+"""Nothing privileged reaches the default recipe: garbage in the env's dense reward and
+state features leaves every training metric that does not report them unchanged."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from experiments import common
+from fish_jax.recipes import TaskFacts, make_config
+from fish_jax.train import make_train
+
+TINY = ["frames=60", "parallel_envs=3", "seed_frames=20", "bc_steps=3", "bc_batch=4",
+        "ddpg.hidden=16", "ddpg.batch_size=8", "ddpg.critic_warmup=2"]
+
+
+def test_default_recipe_ignores_the_privileged_functions(peg_env, peg_demos):
+    cfg = make_config("fish", TaskFacts(), TINY)
+    fns = common.env_fns(peg_env)
+    garbage = fns._replace(dense_reward=lambda s: jnp.full((), jnp.nan),
+                           state_features=lambda s: jnp.full((8,), jnp.nan))
+    demos = common.as_train_demos(peg_demos)
+    runs = [jax.jit(make_train(f, demos, cfg).train)(jax.random.PRNGKey(3)) for f in (fns, garbage)]
+    (_, real), (_, fake) = jax.tree.map(np.asarray, runs)
+    assert np.isnan(fake["rounds"]["train_final_dense"]).all()  # the garbage did arrive where it is reported
+    assert real["rounds"]["updates"][-1] > 0  # updates ran, so the agent's path was exercised
+    for name, value in real["rounds"].items():
+        if "dense" not in name:
+            np.testing.assert_array_equal(fake["rounds"][name], value, err_msg=name)
+    np.testing.assert_array_equal(fake["base_eval_success"], real["base_eval_success"])
+    np.testing.assert_array_equal(fake["bc_losses"], real["bc_losses"])
