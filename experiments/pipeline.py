@@ -26,7 +26,6 @@ BC_STEPS = {}  # steps per task (peg-in-cup: 1500 through session 17; ARCHITECTU
 BC_ENCODER = {"peg_in_cup": "keypoints"}  # encoder head per task
 BC_PAD = {("peg_in_cup", "dense"): 20}  # random-shift pad per (task, encoder head)
 BC_AUX = {"peg_in_cup": 1.0}  # weight of the remaining-motion target per task
-BC_PLAY = {}  # play episodes before BC per task (fish_jax.play; taken from the online budget)
 # OT reward per (task, encoder head) with pixels (defaults: z and the cosine cost, the paper's).
 OT_RECIPE = {("peg_in_cup", "keypoints"): dict(ot_features="relational", ot_cost="euclidean")}
 # What the actor and critic see per (task, encoder head) with pixels (default: z, the paper's).
@@ -38,14 +37,13 @@ FISH_BASE = {("peg_in_cup", "keypoints"): "openloop"}
 OBJECT_FRAME = {}
 
 
-def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None, play=None, filters=None) -> dict:
+def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None, filters=None) -> dict:
     """The phase-1 TrainConfig fields for `task`; each argument given overrides the recipe."""
     encoder = encoder or BC_ENCODER.get(task, "dense")
     return dict(bc_steps=steps or BC_STEPS.get(task, 1000), encoder=encoder,
                 encoder_filters=filters or TrainConfig.encoder_filters,
                 bc_pad=BC_PAD.get((task, encoder), 4) if pad is None else pad,
-                bc_aux_weight=float(BC_AUX.get(task, 0.0) if aux is None else aux),
-                play_episodes=int(BC_PLAY.get(task, 0) if play is None else play))
+                bc_aux_weight=float(BC_AUX.get(task, 0.0) if aux is None else aux))
 
 
 def ot_recipe(task: str, encoder: str, observation: str = "pixels", features=None, cost=None,
@@ -235,8 +233,7 @@ def map_on_threads(fn, items, workers: int, interrupt_note: str | None = None) -
 
 def build_config(args, env) -> TrainConfig:
     method = "fish" if args.method == "reward-check" else args.method
-    bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux, args.play_episodes,
-                   args.encoder_filters)
+    bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux, args.encoder_filters)
     ot = ot_recipe(env.name, bc["encoder"], args.observation, args.ot_features, args.ot_cost, args.ot_dims)
     agent = agent_recipe(env.name, bc["encoder"], args.observation, args.agent_features, args.object_frame,
                          args.base, env.task.base_policy)
@@ -250,10 +247,17 @@ def build_config(args, env) -> TrainConfig:
                                                             **({"hidden": args.ddpg_hidden} if args.ddpg_hidden else {})))
 
 
+# TrainConfig fields removed from the code, each at the value that ran what remains: in
+# an old run's record they count as equal at that value (a resume of the same config).
+RETIRED_FIELDS = {"play_episodes": 0, "bc_motion_weight": 1.0, "bc_play_batch": 8}
+
+
 def config_differences(old: dict, record: dict) -> set:
     """Keys whose values differ between a run's saved config record and this run's.  A
     TrainConfig field missing from the old record (added to the code after that run) counts
-    as equal when this run leaves it at its default, which keeps the old behaviour."""
+    as equal when this run leaves it at its default, which keeps the old behaviour; one
+    removed since (RETIRED_FIELDS) counts as equal at the value that ran what remains."""
+    old = {k: v for k, v in old.items() if k in record or RETIRED_FIELDS.get(k, object()) != v}
     defaults = json.loads(json.dumps({f.name: f.default for f in dataclasses.fields(TrainConfig)
                                       if f.name != "ddpg" and f.default is not dataclasses.MISSING}, default=float))
     return {k for k in set(old) | set(record)
@@ -278,7 +282,6 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     variant = "" if cfg.encoder == "dense" else f"_{cfg.encoder}"  # the paper's recipe keeps the old names
     variant += f"_f{cfg.encoder_filters}" if cfg.encoder_filters != TrainConfig.encoder_filters else ""
     variant += f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else ""
-    variant += f"_play{cfg.play_episodes}w{cfg.bc_motion_weight:g}b{cfg.bc_play_batch}" if cfg.play_episodes else ""
     variant += "_pv" if cfg.keypoints_per_view else ""
     paths = [os.path.join(cache_dir, env.name,
                           f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_pad{cfg.bc_pad}{variant}_{digest}")
@@ -433,7 +436,7 @@ def run_experiment(args, env, demos, eval_placements):
         common.save_tree(latest, carry, {**meta, "round": json.dumps(done_rounds)})
         h = history[-1]
         ev = np.nanmean(h["eval_success"]) if not np.all(np.isnan(h["eval_success"])) else float("nan")
-        _progress(f"frames {int(h['frames'][0])}/{cfg.play_frames + cfg.rounds * cfg.episode_frames}  "
+        _progress(f"frames {int(h['frames'][0])}/{cfg.rounds * cfg.episode_frames}  "
                   f"{args.reward} return {np.mean(h['episode_return']):.3f}  offset {np.mean(h['mean_abs_offset']):.3f}  "
                   f"eval success {ev:.2f}  [{time.time() - t0:.0f} s]")
     timing["online"] = time.time() - t0 - compile_time

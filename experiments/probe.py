@@ -54,7 +54,6 @@ def main(argv=None):
     p.add_argument("--encoder", default=None, choices=HEADS, help="default: the task's recipe")
     p.add_argument("--bc-aux", type=float, default=None, help="default: the task's recipe")
     p.add_argument("--encoder-filters", type=int, default=None, help="conv filters per layer (default 32)")
-    p.add_argument("--play-episodes", type=int, default=None, help="default: the task's recipe")
     p.add_argument("--shadows", action="store_true", help="render the lights' shadows (demos and BC remade)")
     common.add_view_arguments(p, keypoints_per_view=True)
     p.add_argument("--image-size", type=int, default=84, help="pixels per side of each view")
@@ -65,7 +64,7 @@ def main(argv=None):
     demos = common.get_demos(env)
     fns = common.env_fns(env)
     cfg = TrainConfig(**pipeline.bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux,
-                                                args.play_episodes, args.encoder_filters),
+                                                args.encoder_filters),
                       views=len(env.views), keypoints_per_view=args.keypoints_per_view).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
     _, k_bc, _ = common.seed_keys([args.seed])
@@ -98,7 +97,7 @@ def main(argv=None):
     rmse = lambda sq: float(np.sqrt(sq.mean()))
     lams = [10.0 ** k for k in range(-3, 3)]
     print(f"BC {cfg.bc_steps} steps, pad {cfg.bc_pad}, {cfg.encoder} head, aux {cfg.bc_aux_weight:g}, "
-          f"play {cfg.play_episodes}, {cfg.encoder_filters} filters, seed {args.seed}: ridge readouts from z, RMSE")
+          f"{cfg.encoder_filters} filters, seed {args.seed}: ridge readouts from z, RMSE")
     for target, ys in (("cup - tip", cup - tip), ("tip", tip), ("cup", cup)):
         for name, steps in (("approach", slice(4, 12)), ("insertion", slice(12, env.episode_length))):
             zs, rs = z[:, steps], ys[:, steps]

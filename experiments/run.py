@@ -69,9 +69,6 @@ def parse_args(argv=None):
                    help="conv filters per encoder layer (default: 32, the paper's)")
     p.add_argument("--bc-aux", type=float, default=None,
                    help="weight of BC's remaining-motion target, 0 = the paper's BC (default: per task)")
-    p.add_argument("--play-episodes", type=int, default=None,
-                   help="play episodes before BC whose frames, labelled with the robot's own motion, also "
-                        "train the encoder; taken from --frames (default: per task)")
     p.add_argument("--seed-frames", type=int, default=260, help="online frames before the first update")
     p.add_argument("--schedule", default="rounds", choices=("rounds", "interleaved"),
                    help="updates after each round of P episodes, or during them (with --parallel-envs 1: "
@@ -120,8 +117,6 @@ def parse_args(argv=None):
             p.error(f"--ot-dims must be a comma list of integers, got {args.ot_dims!r}")
     if args.bc_aux is not None and args.bc_aux < 0:
         p.error("--bc-aux must be >= 0")
-    if args.play_episodes is not None and args.play_episodes < 0:
-        p.error("--play-episodes must be >= 0")
     for name in ("frames", "parallel_envs", "eval_every", "chunk", "bc_batch", "ddpg_hidden", "ddpg_batch",
                  "encoder_filters"):
         if getattr(args, name) is not None and getattr(args, name) < 1:

@@ -65,8 +65,7 @@ def main(argv=None):
     ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}
     top_over = {k: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if not k.startswith("ddpg.")}
     recipe = pipeline.bc_recipe(env.name, *(top_over.pop(k, None) for k in ("bc_steps", "bc_pad", "encoder",
-                                                                             "bc_aux_weight", "play_episodes",
-                                                                             "encoder_filters")))
+                                                                             "bc_aux_weight", "encoder_filters")))
     recipe.update(pipeline.ot_recipe(env.name, recipe["encoder"], args.observation,
                                      *(top_over.pop(k, None) for k in ("ot_features", "ot_cost", "ot_dims"))))
     recipe.update(pipeline.agent_recipe(env.name, recipe["encoder"], args.observation,
@@ -109,7 +108,7 @@ def main(argv=None):
                                 "observation": args.observation,
                                 "base_val_success": float(np.asarray(base["success"]).mean()),
                                 "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad, "encoder": cfg.encoder, "aux": cfg.bc_aux_weight,
-                                       "play": cfg.play_episodes, "filters": cfg.encoder_filters},
+                                       "filters": cfg.encoder_filters},
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
                                 "agent": cfg.agent_features, "object_frame": cfg.object_frame, "base": cfg.base,
                                 **({"views": list(env.views), "full_width": env.full_width_views,

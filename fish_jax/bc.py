@@ -5,13 +5,7 @@ Optionally (`aux_weight > 0`) a linear head on z also regresses each frame's
 i.e. where the demo's end effector is still going to move.  With delta-position actions
 that is the offset from the tip to the goal, so the encoder is asked to represent it
 continuously rather than only to recognise the demo and the phase; it needs nothing
-beyond the demos.  See ARCHITECTURE.md, "Encoder head and BC's remaining-motion target".
-
-Optionally (`motion_weight > 0`, with play frames from fish_jax.play) a second linear
-head reads the robot's own motion between two frames of one play episode off the
-difference of their features.  Both frames get the same random shift, so the target is
-shift-invariant (an absolute position target is not: the shift moves the whole image).
-See ARCHITECTURE.md, "Play frames"."""
+beyond the demos.  See ARCHITECTURE.md, "Encoder head and BC's remaining-motion target"."""
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -48,7 +42,6 @@ class BCPolicy(nn.Module):
     encoder_head: str = "dense"
     num_filters: int = 32
     remaining_head: bool = False
-    motion_head: bool = False
     views: int = 1
 
     def setup(self):
@@ -57,8 +50,6 @@ class BCPolicy(nn.Module):
         self.head = BCHead(self.action_dim, self.hidden)
         if self.remaining_head:
             self.remaining = nn.Dense(self.action_dim)
-        if self.motion_head:
-            self.motion = nn.Dense(self.action_dim)
 
     def __call__(self, obs):
         return self.head(self.encoder(obs))
@@ -74,10 +65,9 @@ class BCPolicy(nn.Module):
         return self.remaining(z)
 
     def all_heads(self, obs):
-        """(action, remaining motion or None, past motion or None); what `bc_init` initialises through."""
+        """(action, remaining motion or None); what `bc_init` initialises through."""
         z = self.encoder(obs)
-        return (self.head(z), self.remaining(z) if self.remaining_head else None,
-                self.motion(z) if self.motion_head else None)
+        return self.head(z), self.remaining(z) if self.remaining_head else None
 
 
 class BCState(NamedTuple):
@@ -91,23 +81,12 @@ def bc_init(rng, model: BCPolicy, obs_shape, lr: float = 1e-4) -> BCState:
     return BCState(params, optax.adam(lr).init(params), jnp.zeros((), jnp.int32))
 
 
-def bc_loss(params, model: BCPolicy, obs, actions, remaining=None, aux_weight: float = 0.0,
-            pairs=None, pair_motion=None, motion_weight: float = 0.0):
-    """Action MSE, plus `aux_weight` x the remaining-motion MSE and `motion_weight` x the
-    pair-motion MSE when the model has those heads.  `pairs` [B', H, W, 2C]: two frames
-    of one play episode stacked on channels; `pair_motion` [B', A]: the robot's motion
-    from the first to the second, which the motion head must read off the difference of
-    their features (so an image shift common to both frames cancels)."""
-    c = obs.shape[-1]
-    rows = obs if pairs is None else jnp.concatenate([obs, pairs[..., :c], pairs[..., c:]])
-    act, rem, past = model.apply(params, rows, method=BCPolicy.all_heads)
-    n = actions.shape[0]
-    loss = jnp.mean((act[:n] - actions) ** 2)
+def bc_loss(params, model: BCPolicy, obs, actions, remaining=None, aux_weight: float = 0.0):
+    """Action MSE, plus `aux_weight` x the remaining-motion MSE when the model has that head."""
+    act, rem = model.apply(params, obs, method=BCPolicy.all_heads)
+    loss = jnp.mean((act - actions) ** 2)
     if rem is not None and aux_weight > 0:
-        loss = loss + aux_weight * jnp.mean((rem[:n] - remaining) ** 2)
-    if pairs is not None and motion_weight > 0:
-        m = pairs.shape[0]
-        loss = loss + motion_weight * jnp.mean((past[n + m:] - past[n:n + m] - pair_motion) ** 2)
+        loss = loss + aux_weight * jnp.mean((rem - remaining) ** 2)
     return loss
 
 
@@ -117,39 +96,27 @@ def remaining_motion(actions):
 
 
 def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e-4, pad: int = 4,
-              remaining=None, aux_weight: float = 0.0, pairs=None, pair_motion=None,
-              motion_weight: float = 0.0):
-    """One Adam step on a batch with random-shift augmentation (one shift per pair); returns (state, loss)."""
+              remaining=None, aux_weight: float = 0.0):
+    """One Adam step on a batch with random-shift augmentation; returns (state, loss)."""
     obs = random_shift(rng, obs, pad, model.views)
-    if pairs is not None:
-        pairs = random_shift(jax.random.fold_in(rng, 1), pairs, pad, model.views)
-    loss, g = jax.value_and_grad(bc_loss)(state.params, model, obs, actions, remaining, aux_weight,
-                                          pairs, pair_motion, motion_weight)
+    loss, g = jax.value_and_grad(bc_loss)(state.params, model, obs, actions, remaining, aux_weight)
     upd, opt = optax.adam(lr).update(g, state.opt_state, state.params)
     return BCState(optax.apply_updates(state.params, upd), opt, state.step + 1), loss
 
 
 def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, batch_size: int = 64,
-                lr: float = 1e-4, pad: int = 4, aux_weight: float = 0.0, play_pixels=None, play_motion=None,
-                motion_weight: float = 0.0, play_batch: int = 0, progress=None, progress_every: int = 100):
+                lr: float = 1e-4, pad: int = 4, aux_weight: float = 0.0, progress=None, progress_every: int = 100):
     """BC on demos: pixels uint8[N, T+1, H, W, C], actions [N, T, A] -> (params, losses [steps]).
 
     Pairs (o_t, a_t) for t < T are sampled uniformly; a pure scan, vmappable over rng.
     `aux_weight` weighs the remaining-motion target (module doc; needs `model.remaining_head`).
-    `motion_weight` weighs the pair-motion target (needs `model.motion_head`; `bc_loss`) on
-    `play_batch` pairs of frames per step, each drawn from one episode of `play_pixels`
-    uint8[E, T+1, H, W, C] with the robot's past motion `play_motion` [E, T+1, A]
-    (fish_jax.play).  `progress(step)`, if given, is called from inside the scan (a
+    `progress(step)`, if given, is called from inside the scan (a
     `jax.debug.callback`: host side, values unchanged) after every `progress_every` steps;
     the step is unbatched, so under vmap the pinned JAX calls it once per step (a printer
     should still tolerate one call per batch element).
     """
     if aux_weight > 0 and not model.remaining_head:
         raise ValueError("aux_weight > 0 needs a BCPolicy with remaining_head=True")
-    if motion_weight > 0 and not model.motion_head:
-        raise ValueError("motion_weight > 0 needs a BCPolicy with motion_head=True")
-    if play_batch and (play_pixels is None or play_motion is None or motion_weight <= 0):
-        raise ValueError("play_batch > 0 needs play_pixels, play_motion and motion_weight > 0")
     n, t, a = actions.shape
     obs = pixels[:, :t].reshape((n * t,) + pixels.shape[2:])
     acts = actions.reshape(n * t, a)
@@ -163,14 +130,7 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
         key, i = xs
         k1, k2 = jax.random.split(key)
         idx = jax.random.randint(k1, (batch_size,), 0, n * t)
-        pairs = pair_motion = None
-        if play_batch:
-            e, t1, t2 = jax.random.randint(jax.random.fold_in(k1, 1), (3, play_batch), 0,
-                                           jnp.array([[play_pixels.shape[0]], [t + 1], [t + 1]]))
-            pairs = jnp.concatenate([play_pixels[e, t1], play_pixels[e, t2]], -1)
-            pair_motion = play_motion[e, t2] - play_motion[e, t1]
-        s, loss = bc_update(s, model, obs[idx], acts[idx], k2, lr, pad, rem[idx], aux_weight, pairs, pair_motion,
-                            motion_weight)
+        s, loss = bc_update(s, model, obs[idx], acts[idx], k2, lr, pad, rem[idx], aux_weight)
         if progress is not None:
             jax.lax.cond((i + 1) % progress_every == 0, lambda: jax.debug.callback(progress, i + 1), lambda: None)
         return s, loss

@@ -29,7 +29,6 @@ from fish_jax import ddpg
 from fish_jax.bc import BCPolicy, pretrain_bc
 from fish_jax.encoder import HEADS, encoder_feature_dim
 from fish_jax.ot import COSTS, auto_reward_scale, ot_rewards
-from fish_jax.play import collect_play
 from fish_jax.relational import keypoint_roles, relational_features, robot_offsets, robot_offsets_scale
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
@@ -160,24 +159,12 @@ class TrainConfig:
     bc_lr: float = 1e-4
     # Weight of BC's auxiliary remaining-motion target (fish_jax.bc; 0 = the paper's BC).
     bc_aux_weight: float = struct.field(pytree_node=False, default=0.0)
-    # Play episodes before BC (fish_jax.play): perturbed demo replays whose frames, labelled
-    # with the robot's own motion, train the encoder through BC's pair-motion head at
-    # `bc_motion_weight`, `bc_play_batch` pairs per BC step.  Their frames come out of
-    # `frames`, the online budget (0 = the paper's phase 1, demos only).
-    play_episodes: int = struct.field(pytree_node=False, default=0)
-    bc_motion_weight: float = struct.field(pytree_node=False, default=1.0)
-    bc_play_batch: int = struct.field(pytree_node=False, default=8)
     reward_scale_target: float = 10.0
     ddpg: ddpg.DDPGConfig = ddpg.DDPGConfig()
 
     @property
     def rounds(self) -> int:
-        return -(-(self.frames - self.play_frames) // self.episode_frames) if self.method == "fish" else 0
-
-    @property
-    def play_frames(self) -> int:
-        """Online frames spent on play episodes in phase 1."""
-        return self.play_episodes * self._episode_length
+        return -(-self.frames // self.episode_frames) if self.method == "fish" else 0
 
     @property
     def episode_frames(self) -> int:
@@ -221,7 +208,7 @@ def bc_policy(config: TrainConfig, action_dim: int) -> BCPolicy:
     the cached BC parameters builds it here, so the two cannot drift apart."""
     return BCPolicy(action_dim=action_dim, feature_dim=config.feature_dim, encoder_head=config.encoder,
                     num_filters=config.encoder_filters, remaining_head=config.bc_aux_weight > 0,
-                    motion_head=config.play_episodes > 0, views=encoder_views(config))
+                    views=encoder_views(config))
 
 
 def encoder_views(config: TrainConfig) -> int:
@@ -247,15 +234,6 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                           f"{config.seed_frames}): the reward scale is set from the first round's returns")
     if config.observation not in ("pixels", "state"):
         raise ConfigError(f"unknown observation {config.observation!r}; valid: pixels, state")
-    if config.play_episodes:
-        play_frames = config.for_env(env_fns).play_frames
-        if config.play_episodes < 0 or config.observation != "pixels":
-            raise ConfigError("play_episodes must be >= 0, and play needs pixels (it trains the encoder)")
-        if config.bc_motion_weight <= 0 or config.bc_play_batch <= 0:
-            raise ConfigError("play_episodes > 0 needs bc_motion_weight > 0 and bc_play_batch > 0")
-        if config.method == "fish" and play_frames >= config.frames:
-            raise ConfigError(f"play takes {play_frames} of the {config.frames} online frames, "
-                              f"leaving none for phase 2")
     if config.observation == "state":
         if "bc" in (config.method, config.base):
             raise ConfigError("observation='state' has no BC encoder or head: use a vinn or openloop base")
@@ -320,14 +298,9 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     def pretrain(rng, progress=None):
         if config.observation == "state":
             return {}, jnp.zeros((0,))
-        play = {}
-        if config.play_episodes:  # its own key: BC's sampling is the same with or without play
-            pixels, motion = collect_play(jax.random.fold_in(rng, 1), env_fns, demo_actions, config.play_episodes)
-            play = dict(play_pixels=pixels, play_motion=motion, motion_weight=config.bc_motion_weight,
-                        play_batch=config.bc_play_batch)
         return pretrain_bc(rng, model, demo_pixels, demo_actions, steps=config.bc_steps,
                            batch_size=config.bc_batch, lr=config.bc_lr, pad=config.bc_pad,
-                           aux_weight=config.bc_aux_weight, progress=progress, **play)
+                           aux_weight=config.bc_aux_weight, progress=progress)
 
     def encode(bc_params, pixels):
         if config.observation == "state":
@@ -511,7 +484,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         ev = jax.lax.cond(do_eval, lambda: evaluate(ctx, agent.actor, eval_placements),
                           lambda: jax.tree.map(lambda x: jnp.full_like(x, jnp.nan),
                                                jax.eval_shape(evaluate, ctx, agent.actor, eval_placements)))
-        metrics = {"frames": frames + config.play_frames,  # online frames, play included
+        metrics = {"frames": frames,
                    "updates": c.updates + allowed, "episode_return": returns.mean(),
                    "reward_scale": scale, "train_success": ep["success"].mean(),
                    "train_final_dense": ep["dense"][:, -1].mean(),

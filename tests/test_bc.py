@@ -85,7 +85,7 @@ def test_aux_loss_adds_the_weighted_remaining_motion_error():
     model = BCPolicy(action_dim=2, feature_dim=32, hidden=64, remaining_head=True)
     params = bc_init(jax.random.PRNGKey(0), model, (H, H, 3)).params
     obs, acts, rem = pix[:, 0], act[:, 0], remaining_motion(act)[:, 0]
-    a, r, _ = model.apply(params, obs, method=BCPolicy.all_heads)
+    a, r = model.apply(params, obs, method=BCPolicy.all_heads)
     expect = float(jnp.mean((a - acts) ** 2) + 0.5 * jnp.mean((r - rem) ** 2))
     np.testing.assert_allclose(float(bc_loss(params, model, obs, acts, rem, 0.5)), expect, rtol=1e-5)
     np.testing.assert_allclose(float(bc_loss(params, model, obs, acts, rem, 0.0)),

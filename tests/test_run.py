@@ -231,6 +231,9 @@ def test_resume_config_check_tolerates_fields_added_since_at_their_defaults():
     assert config_differences({**old, "frames": 1000}, record) == {"frames"}
     assert config_differences({**record, "gone": 1}, record) == {"gone"}
     assert config_differences({k: v for k, v in record.items() if k != "seeds"}, record) == {"seeds"}
+    # a field removed from TrainConfig: equal at the value that ran what remains, else not
+    assert config_differences({**record, "play_episodes": 0}, record) == set()
+    assert config_differences({**record, "play_episodes": 4}, record) == {"play_episodes"}
 
 
 def test_bc_progress_counts_the_steps_of_seeds_trained_at_the_same_time(capsys, monkeypatch):
