@@ -33,8 +33,6 @@ AGENT_FEATURES = {("peg_in_cup", "keypoints"): "deviation"}
 # FISH's base per (task, encoder head) with pixels (default: the task's own, Task.base_policy,
 # the paper's: VINN on the xArm-like tasks); ARCHITECTURE.md, "Open-loop base and deviation view".
 FISH_BASE = {("peg_in_cup", "keypoints"): "openloop"}
-# Where the relational views read the placed object's keypoints per task (default: each frame).
-OBJECT_FRAME = {}
 
 
 def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None, filters=None) -> dict:
@@ -56,15 +54,15 @@ def ot_recipe(task: str, encoder: str, observation: str = "pixels", features=Non
                 ot_cost=cost or recipe.get("ot_cost", "cosine"))
 
 
-def agent_recipe(task: str, encoder: str, observation: str = "pixels", features=None, object_frame=None,
+def agent_recipe(task: str, encoder: str, observation: str = "pixels", features=None,
                  base=None, task_base: str = TrainConfig.base) -> dict:
     """Phase 2's recipe for `task`: FISH's base policy (TrainConfig.base: the recipe's, else
-    `task_base`, the task's own), the actor's and critic's input (agent_features) and where
-    the relational views read the object (object_frame); arguments given override."""
+    `task_base`, the task's own) and the actor's and critic's input (agent_features);
+    arguments given override."""
     pixels = observation == "pixels"
     default = AGENT_FEATURES.get((task, encoder), "z") if pixels else "z"
     return dict(base=base or (FISH_BASE.get((task, encoder)) if pixels else None) or task_base,
-                agent_features=features or default, object_frame=object_frame or OBJECT_FRAME.get(task, "each"))
+                agent_features=features or default)
 
 
 DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
@@ -235,8 +233,8 @@ def build_config(args, env) -> TrainConfig:
     method = "fish" if args.method == "reward-check" else args.method
     bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux, args.encoder_filters)
     ot = ot_recipe(env.name, bc["encoder"], args.observation, args.ot_features, args.ot_cost, args.ot_dims)
-    agent = agent_recipe(env.name, bc["encoder"], args.observation, args.agent_features, args.object_frame,
-                         args.base, env.task.base_policy)
+    agent = agent_recipe(env.name, bc["encoder"], args.observation, args.agent_features, args.base,
+                         env.task.base_policy)
     return TrainConfig(method=method, reward=args.reward,
                        frames=args.frames, **bc, **ot, **agent,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
@@ -249,7 +247,7 @@ def build_config(args, env) -> TrainConfig:
 
 # TrainConfig fields removed from the code, each at the value that ran what remains: in
 # an old run's record they count as equal at that value (a resume of the same config).
-RETIRED_FIELDS = {"play_episodes": 0, "bc_motion_weight": 1.0, "bc_play_batch": 8}
+RETIRED_FIELDS = {"play_episodes": 0, "bc_motion_weight": 1.0, "bc_play_batch": 8, "object_frame": "each"}
 
 
 def config_differences(old: dict, record: dict) -> set:

@@ -21,7 +21,7 @@ def parse_args(argv=None):
     from experiments import common
     from fish_jax.encoder import HEADS
     from fish_jax.ot import COSTS
-    from fish_jax.train import AGENT_FEATURES, BASES, OBJECT_FRAMES, OT_FEATURES, PRIVILEGED
+    from fish_jax.train import AGENT_FEATURES, BASES, OT_FEATURES, PRIVILEGED
     p = argparse.ArgumentParser(prog="python -m experiments.run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg_in_cup", help=f"one of: {', '.join(envs.TASKS)}")
@@ -49,9 +49,6 @@ def parse_args(argv=None):
                    help="what the actor and critic see: z (the paper's), or (keypoint encoder) relational: the "
                         "robot keypoints' offsets from the placed object's, or deviation: those beside their "
                         "deviation from the chosen demo's at the same step (default: per task and encoder)")
-    p.add_argument("--object-frame", default=None, choices=OBJECT_FRAMES,
-                   help="where the relational views read the placed object's keypoints: each frame, or "
-                        "the episode's first, with the robot at home (default: per task)")
     common.add_view_arguments(p, keypoints_per_view=True)
     p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
                    help="state: the env's privileged state features in place of the BC encoder "

@@ -69,7 +69,7 @@ def main(argv=None):
     recipe.update(pipeline.ot_recipe(env.name, recipe["encoder"], args.observation,
                                      *(top_over.pop(k, None) for k in ("ot_features", "ot_cost", "ot_dims"))))
     recipe.update(pipeline.agent_recipe(env.name, recipe["encoder"], args.observation,
-                                        *(top_over.pop(k, None) for k in ("agent_features", "object_frame", "base")),
+                                        *(top_over.pop(k, None) for k in ("agent_features", "base")),
                                         task_base=env.task.base_policy))
     cfg = TrainConfig(method="fish", reward=args.reward, frames=args.frames,
                       observation=args.observation, privileged=tuple(x for x in args.privileged.split(",") if x),
@@ -110,7 +110,7 @@ def main(argv=None):
                                 "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad, "encoder": cfg.encoder, "aux": cfg.bc_aux_weight,
                                        "filters": cfg.encoder_filters},
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
-                                "agent": cfg.agent_features, "object_frame": cfg.object_frame, "base": cfg.base,
+                                "agent": cfg.agent_features, "base": cfg.base,
                                 **({"views": list(env.views), "full_width": env.full_width_views,
                                     "keypoints_per_view": cfg.keypoints_per_view} if len(env.views) > 1 else {}),
                                 **({"image_size": env.image_size} if env.image_size != 84 else {}),

@@ -37,15 +37,8 @@ BASES = ("vinn", "openloop", "bc")  # FISH's base policies
 SCHEDULES = ("rounds", "interleaved")
 OT_FEATURES = ("z", "relational")
 AGENT_FEATURES = ("z", "relational", "deviation")
-OBJECT_FRAMES = ("each", "first")
 PRIVILEGED = ("agent", "base")
 PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
-
-
-def object_reference(config: "TrainConfig", first_z):
-    """Where the relational views read the placed object: the episode's first frame's z
-    (`first_z`, broadcast against the frames') with object_frame="first", else None (each frame)."""
-    return first_z if config.object_frame == "first" else None
 
 
 def make_ot_view(demo_feats, config: "TrainConfig") -> Callable:
@@ -54,7 +47,7 @@ def make_ot_view(demo_feats, config: "TrainConfig") -> Callable:
     rollout and demo features."""
     if config.ot_features == "relational":
         roles = keypoint_roles(demo_feats, views=config.views)
-        return lambda z: relational_features(z, roles, object_reference(config, z[..., :1, :]))
+        return lambda z: relational_features(z, roles)
     if config.ot_dims is not None:
         idx = np.asarray(config.ot_dims)
         return lambda z: z[..., idx]
@@ -121,11 +114,6 @@ class TrainConfig:
     # the robot keypoints' offsets from the placed object's, at unit RMS over the demo
     # frames (fish_jax.relational.robot_offsets / robot_offsets_scale; roles read off the demos).
     agent_features: str = struct.field(pytree_node=False, default="z")
-    # Where the relational views (OT and agent) read the placed object's keypoints: "each"
-    # frame, or the episode's "first" frame, where the robot stands at home, clear of the
-    # object (the object stands still; later frames' object keypoints drift towards the
-    # robot as it covers the object).
-    object_frame: str = struct.field(pytree_node=False, default="each")
     # Camera views side by side in each image (the env's `len(views)`): the relational views
     # pair each keypoint with the object keypoints of its own view (fish_jax.relational).
     views: int = struct.field(pytree_node=False, default=1)
@@ -254,8 +242,6 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     if config.keypoints_per_view and (config.views < 2 or config.observation != "pixels"
                                       or config.encoder != "keypoints"):
         raise ConfigError("keypoints_per_view needs several camera views, pixels and the keypoint encoder")
-    if config.object_frame not in OBJECT_FRAMES:
-        raise ConfigError(f"unknown object_frame {config.object_frame!r}; valid: {', '.join(OBJECT_FRAMES)}")
     if config.ot_features not in OT_FEATURES:
         raise ConfigError(f"unknown OT features {config.ot_features!r}; valid: {', '.join(OT_FEATURES)}")
     if config.ot_features == "relational" and (config.observation != "pixels" or config.encoder != "keypoints"
@@ -266,9 +252,6 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"unknown agent features {config.agent_features!r}; valid: {', '.join(AGENT_FEATURES)}")
     if config.agent_features != "z" and (config.observation != "pixels" or config.encoder != "keypoints"):
         raise ConfigError(f"agent_features={config.agent_features!r} needs the keypoint encoder")
-    if config.object_frame != "each" and "relational" not in (config.ot_features, config.agent_features):
-        raise ConfigError(f"object_frame={config.object_frame!r} applies to the relational views only: "
-                          f"set ot_features or agent_features to 'relational'")
     privileged = tuple(config.privileged)
     if any(p not in PRIVILEGED for p in privileged) or len(set(privileged)) != len(privileged):
         raise ConfigError(f"privileged must list distinct parts, got {privileged!r}; valid: {', '.join(PRIVILEGED)}")
@@ -316,23 +299,22 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         ctx = {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
         if config.agent_features in ("relational", "deviation"):  # read off the demos once, not per step
             roles = keypoint_roles(demo_feats, views=config.views)
-            demo_object = object_reference(config, demo_feats[:, :1])
-            scale = robot_offsets_scale(demo_feats, roles, demo_object)
+            scale = robot_offsets_scale(demo_feats, roles)
             ctx["agent_view"] = (roles, scale)
             if config.agent_features == "deviation":  # the demos' own relational views [N, T+1, D]
-                ctx["demo_agent_views"] = robot_offsets(demo_feats, roles, demo_object) / scale
+                ctx["demo_agent_views"] = robot_offsets(demo_feats, roles) / scale
         return ctx
 
-    def agent_view(ctx, z, priv, z_first, t, demo_idx):
+    def agent_view(ctx, z, priv, t, demo_idx):
         """What the actor and critic see: z, its relational view (with "deviation", beside its
-        deviation from demo `demo_idx`'s at step t), or the privileged features (z_first: the
-        episode's first frame's z; z_first, t and demo_idx broadcast against z's leading axes)."""
+        deviation from demo `demo_idx`'s at step t), or the privileged features (t and
+        demo_idx broadcast against z's leading axes)."""
         if priv_agent:
             return priv
         if config.agent_features == "z":
             return z
         roles, scale = ctx["agent_view"]
-        view = robot_offsets(z, roles, object_reference(config, z_first)) / scale
+        view = robot_offsets(z, roles) / scale
         if config.agent_features == "deviation":
             return with_demo_deviation(view, ctx["demo_agent_views"], demo_idx, t)
         return view
@@ -372,7 +354,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
             if actor is None:
                 a_r, a = jnp.zeros_like(a_b), a_b
             else:
-                a_r, a = ddpg.act(dcfg, actor, agent_view(ctx, z, priv, z0, t, demo_idx), a_b, mask,
+                a_r, a = ddpg.act(dcfg, actor, agent_view(ctx, z, priv, t, demo_idx), a_b, mask,
                                   eps=None if rng is None else eps)
             states = jax.vmap(env_fns.step)(states, a)
             z_next = encode(ctx["bc"], jax.vmap(env_fns.obs)(states))
@@ -474,7 +456,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         rewards = episode_rewards(ctx, ep)
         returns = rewards.sum(-1)
         scale = jnp.where(c.round == 0, auto_reward_scale(returns, config.reward_scale_target), c.reward_scale)
-        views = agent_view(ctx, ep["z"], ep["priv"], ep["z"][:, :1], jnp.arange(T + 1)[None], ep["demo_idx"][:, None])
+        views = agent_view(ctx, ep["z"], ep["priv"], jnp.arange(T + 1)[None], ep["demo_idx"][:, None])
         replay = replay_add(c.replay, views, ep["a_b"], ep["a_r"], rewards)
         frames = c.frames + P * T
         if config.schedule == "rounds":

@@ -224,10 +224,10 @@ def test_state_observation_bad_input(tmp_path, cache, capsys):
 
 def test_resume_config_check_tolerates_fields_added_since_at_their_defaults():
     from experiments.pipeline import config_differences
-    record = {"frames": 2000, "object_frame": "each", "ddpg": {"std": 0.3}, "seeds": [0, 1]}
-    old = {k: v for k, v in record.items() if k != "object_frame"}  # saved before the field existed
+    record = {"frames": 2000, "schedule": "rounds", "ddpg": {"std": 0.3}, "seeds": [0, 1]}
+    old = {k: v for k, v in record.items() if k != "schedule"}  # saved before the field existed
     assert config_differences(old, record) == set()
-    assert config_differences(old, {**record, "object_frame": "first"}) == {"object_frame"}
+    assert config_differences(old, {**record, "schedule": "interleaved"}) == {"schedule"}
     assert config_differences({**old, "frames": 1000}, record) == {"frames"}
     assert config_differences({**record, "gone": 1}, record) == {"gone"}
     assert config_differences({k: v for k, v in record.items() if k != "seeds"}, record) == {"seeds"}

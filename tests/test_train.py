@@ -40,10 +40,6 @@ def test_config_errors(peg_env):
         make_train(fns, demos, TrainConfig(observation="state", agent_features="pixels"))
     with pytest.raises(ConfigError, match="needs the keypoint encoder"):
         make_train(fns, demos, TrainConfig(observation="state", agent_features="relational"))
-    with pytest.raises(ConfigError, match="valid: each, first"):
-        make_train(fns, demos, TrainConfig(observation="state", object_frame="last"))
-    with pytest.raises(ConfigError, match="relational views only"):
-        make_train(fns, demos, TrainConfig(observation="state", object_frame="first"))
     with pytest.raises(ConfigError, match="views must be a positive int"):
         make_train(fns, demos, TrainConfig(observation="state", views=0))
     with pytest.raises(ConfigError, match="keypoints_per_view needs several camera views"):
