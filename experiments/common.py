@@ -24,27 +24,6 @@ def env_fns(env: Env) -> EnvFns:
                   action_size=env.action_size, guide_mask=env.guide_mask, state_features=env.state_features)
 
 
-def add_view_arguments(parser, keypoints_per_view: bool = False) -> None:
-    """The CLIs' camera-view flags: --views and --full-width-views (read by `view_overrides`),
-    and --keypoints-per-view if asked (TrainConfig.keypoints_per_view)."""
-    parser.add_argument("--views", default=None,
-                        help="comma list of the scene's cameras drawn side by side in each observation "
-                             "(e.g. front,side for peg-in-cup; default: the task's one camera)")
-    parser.add_argument("--full-width-views", action="store_true",
-                        help="with several --views, each at the full image width (else its columns averaged in groups)")
-    if keypoints_per_view:
-        parser.add_argument("--keypoints-per-view", action="store_true",
-                            help="with several --views and the keypoint encoder: the conv stack on each view alone, "
-                                 "one keypoint per channel and view")
-
-
-def view_overrides(views: str | None, full_width: bool = False) -> dict:
-    """`envs.make` overrides for a CLI's `--views` comma list (e.g. "front,side"); {} if not given."""
-    if not views:
-        return {}
-    return {"views": tuple(v for v in views.split(",") if v), "full_width_views": full_width}
-
-
 def train_inputs(env: Env, demos, cfg) -> tuple[EnvFns, Demos]:
     """The EnvFns and Demos `make_train` needs for `cfg`: pixels, the state diagnostic's
     privileged twin, or pixels plus the demos' state features for a privileged base."""

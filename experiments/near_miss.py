@@ -81,15 +81,13 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0, help="BC encoder seed (cached)")
     p.add_argument("--placements", type=int, default=24)
     p.add_argument("--encoder-filters", type=int, default=None, help="conv filters per layer (default 32)")
-    common.add_view_arguments(p, keypoints_per_view=True)
     args = p.parse_args(argv)
 
-    env = envs.make("peg_in_cup", **common.view_overrides(args.views, args.full_width_views))
+    env = envs.make("peg_in_cup")
     demos = common.get_demos(env)
     fns = common.env_fns(env)
     cfg = TrainConfig(**pipeline.bc_recipe(env.name, filters=args.encoder_filters),
-                      **pipeline.ot_recipe(env.name, pipeline.BC_ENCODER[env.name]), views=len(env.views),
-                      keypoints_per_view=args.keypoints_per_view).for_env(fns)
+                      **pipeline.ot_recipe(env.name, pipeline.BC_ENCODER[env.name])).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
     _, k_bc, _ = common.seed_keys([args.seed])
     bc = jax.tree.map(lambda x: x[0], pipeline.phase1(program, cfg, env, demos, [args.seed], k_bc,

@@ -239,15 +239,15 @@ def build_config(args, env) -> TrainConfig:
                        frames=args.frames, **bc, **ot, **agent,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
                        seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,
-                       privileged=args.privileged, views=len(env.views),
-                       keypoints_per_view=args.keypoints_per_view,
+                       privileged=args.privileged,
                        ddpg=ddpg_defaults(env.name).replace(batch_size=args.ddpg_batch,
                                                             **({"hidden": args.ddpg_hidden} if args.ddpg_hidden else {})))
 
 
 # TrainConfig fields removed from the code, each at the value that ran what remains: in
 # an old run's record they count as equal at that value (a resume of the same config).
-RETIRED_FIELDS = {"play_episodes": 0, "bc_motion_weight": 1.0, "bc_play_batch": 8, "object_frame": "each"}
+RETIRED_FIELDS = {"play_episodes": 0, "bc_motion_weight": 1.0, "bc_play_batch": 8, "object_frame": "each",
+                  "views": 1, "keypoints_per_view": False}
 
 
 def config_differences(old: dict, record: dict) -> set:
@@ -280,7 +280,6 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     variant = "" if cfg.encoder == "dense" else f"_{cfg.encoder}"  # the paper's recipe keeps the old names
     variant += f"_f{cfg.encoder_filters}" if cfg.encoder_filters != TrainConfig.encoder_filters else ""
     variant += f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else ""
-    variant += "_pv" if cfg.keypoints_per_view else ""
     paths = [os.path.join(cache_dir, env.name,
                           f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_pad{cfg.bc_pad}{variant}_{digest}")
              for s in seeds]

@@ -71,7 +71,6 @@ def main(argv=None):
     p.add_argument("--checkpoint", default="final", choices=("final", "latest"))
     p.add_argument("--placements", type=int, default=24)
     p.add_argument("--draws", type=int, default=8, help="noisy rollouts per placement")
-    common.add_view_arguments(p)  # the run's
     p.add_argument("--cache-dir", default=None)
     args = p.parse_args(argv)
 
@@ -82,10 +81,10 @@ def main(argv=None):
     names = {f.name for f in dataclasses.fields(TrainConfig)} - {"ddpg"}
     cfg = TrainConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in record.items() if k in names},
                       ddpg=DDPGConfig(**record["ddpg"]))
-    env = envs.make("peg_in_cup", **common.view_overrides(args.views, args.full_width_views))
+    env = envs.make("peg_in_cup")
     demos = common.get_demos(env, None, args.cache_dir or common.DEFAULT_CACHE)
-    if common.demos_digest(demos) != record["demos"] or len(env.views) != cfg.views:
-        raise SystemExit(f"error: {args.run} was made with other demos or views (pass its --views and --full-width-views)")
+    if common.demos_digest(demos) != record["demos"]:
+        raise SystemExit(f"error: {args.run} was made with other demos")
     fns, train_demos = common.train_inputs(env, demos, cfg)
     program = make_train(fns, train_demos, cfg)
     seeds = record["seeds"]

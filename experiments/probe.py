@@ -55,17 +55,14 @@ def main(argv=None):
     p.add_argument("--bc-aux", type=float, default=None, help="default: the task's recipe")
     p.add_argument("--encoder-filters", type=int, default=None, help="conv filters per layer (default 32)")
     p.add_argument("--shadows", action="store_true", help="render the lights' shadows (demos and BC remade)")
-    common.add_view_arguments(p, keypoints_per_view=True)
-    p.add_argument("--image-size", type=int, default=84, help="pixels per side of each view")
+    p.add_argument("--image-size", type=int, default=84, help="pixels per side")
     p.add_argument("--episodes", type=int, default=200)
     args = p.parse_args(argv)
-    env = envs.make("peg_in_cup", shadows=args.shadows, image_size=args.image_size,
-                    **common.view_overrides(args.views, args.full_width_views))
+    env = envs.make("peg_in_cup", shadows=args.shadows, image_size=args.image_size)
     demos = common.get_demos(env)
     fns = common.env_fns(env)
     cfg = TrainConfig(**pipeline.bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux,
-                                                args.encoder_filters),
-                      views=len(env.views), keypoints_per_view=args.keypoints_per_view).for_env(fns)
+                                                args.encoder_filters)).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
     _, k_bc, _ = common.seed_keys([args.seed])
     bc = jax.tree.map(lambda x: x[0], pipeline.phase1(program, cfg, env, demos, [args.seed], k_bc,

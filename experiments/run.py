@@ -49,7 +49,6 @@ def parse_args(argv=None):
                    help="what the actor and critic see: z (the paper's), or (keypoint encoder) relational: the "
                         "robot keypoints' offsets from the placed object's, or deviation: those beside their "
                         "deviation from the chosen demo's at the same step (default: per task and encoder)")
-    common.add_view_arguments(p, keypoints_per_view=True)
     p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
                    help="state: the env's privileged state features in place of the BC encoder "
                         "(a perception-free diagnostic: no phase 1, no reward check, nothing rendered)")
@@ -153,7 +152,7 @@ def main(argv=None):
     import envs
     from experiments import common
     try:
-        env = envs.make(args.task, **common.view_overrides(args.views, args.full_width_views))
+        env = envs.make(args.task)
     except ValueError as e:
         fail(str(e))
     eval_placements = None if args.eval_placements is None else load_placements(args.eval_placements, env)

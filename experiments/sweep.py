@@ -54,12 +54,11 @@ def main(argv=None):
                    help="state: privileged features in place of the encoder (no phase 1), to tell "
                         "an RL-loop limit from a perception limit")
     p.add_argument("--privileged", default="", help="comma list: agent, base (see experiments.run --help)")
-    common.add_view_arguments(p)
-    p.add_argument("--image-size", type=int, default=84, help="pixels per side of each view")
+    p.add_argument("--image-size", type=int, default=84, help="pixels per side")
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
     p.add_argument("overrides", nargs="*", help="field=value or ddpg.field=value")
     args = p.parse_args(argv)
-    env = envs.make(args.task, image_size=args.image_size, **common.view_overrides(args.views, args.full_width_views))
+    env = envs.make(args.task, image_size=args.image_size)
     demos = common.get_demos(env)
     seeds = [int(s) for s in args.seeds.split(",") if s]
     ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}
@@ -73,7 +72,6 @@ def main(argv=None):
                                         task_base=env.task.base_policy))
     cfg = TrainConfig(method="fish", reward=args.reward, frames=args.frames,
                       observation=args.observation, privileged=tuple(x for x in args.privileged.split(",") if x),
-                      views=len(env.views),
                       **recipe,
                       ddpg=pipeline.ddpg_defaults(env.name).replace(**ddpg_over)).replace(**top_over)
     fns, train_demos = common.train_inputs(env, demos, cfg)
@@ -111,8 +109,6 @@ def main(argv=None):
                                        "filters": cfg.encoder_filters},
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
                                 "agent": cfg.agent_features, "base": cfg.base,
-                                **({"views": list(env.views), "full_width": env.full_width_views,
-                                    "keypoints_per_view": cfg.keypoints_per_view} if len(env.views) > 1 else {}),
                                 **({"image_size": env.image_size} if env.image_size != 84 else {}),
                                 "privileged": list(cfg.privileged),
                                 "final": final.tolist(), "last3": float(last3),

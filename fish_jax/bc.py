@@ -34,19 +34,16 @@ class BCPolicy(nn.Module):
     """Encoder followed by the BC head; `encode` gives features only.
     `encoder_head`: "dense" (the paper's) or "keypoints" (see fish_jax.encoder);
     `remaining_head`: add the linear remaining-motion head (module doc); `num_filters`:
-    the encoder's conv width; `views` > 1: per-view keypoints (fish_jax.encoder; random
-    shifts per view too)."""
+    the encoder's conv width."""
     action_dim: int
     feature_dim: int = 512
     hidden: int = 1024
     encoder_head: str = "dense"
     num_filters: int = 32
     remaining_head: bool = False
-    views: int = 1
 
     def setup(self):
-        self.encoder = Encoder(feature_dim=self.feature_dim, head=self.encoder_head, num_filters=self.num_filters,
-                               views=self.views)
+        self.encoder = Encoder(feature_dim=self.feature_dim, head=self.encoder_head, num_filters=self.num_filters)
         self.head = BCHead(self.action_dim, self.hidden)
         if self.remaining_head:
             self.remaining = nn.Dense(self.action_dim)
@@ -98,7 +95,7 @@ def remaining_motion(actions):
 def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e-4, pad: int = 4,
               remaining=None, aux_weight: float = 0.0):
     """One Adam step on a batch with random-shift augmentation; returns (state, loss)."""
-    obs = random_shift(rng, obs, pad, model.views)
+    obs = random_shift(rng, obs, pad)
     loss, g = jax.value_and_grad(bc_loss)(state.params, model, obs, actions, remaining, aux_weight)
     upd, opt = optax.adam(lr).update(g, state.opt_state, state.params)
     return BCState(optax.apply_updates(state.params, upd), opt, state.step + 1), loss

@@ -31,11 +31,6 @@ temperature, is a distribution over its grid (35x35 for 84x84 input) whose expec
 (x, y) in [-1, 1] is one keypoint, so z = (x_1..x_C, y_1..y_C) has 2C dimensions.
 Keypoints move continuously with the objects they track; ARCHITECTURE.md ("Encoder
 head") says what that changed on peg-in-cup.
-
-``views=V`` (keypoints only): the image holds V camera views side by side; the conv stack
-runs on each view alone (shared weights) and every channel gets one keypoint per view,
-its x mapped into that view's share of [-1, 1] (so z has 2 x V x C dimensions and
-`fish_jax.relational` finds each keypoint's view from where it lies).
 """
 from __future__ import annotations
 
@@ -51,11 +46,11 @@ __all__ = ["Encoder", "HEADS", "encoder_feature_dim", "random_shift", "spatial_s
 HEADS = ("dense", "keypoints")
 
 
-def encoder_feature_dim(head: str, feature_dim: int = 512, num_filters: int = 32, views: int = 1) -> int:
-    """Width of z: `feature_dim` for the paper's dense head, 2 x filters (x views) for keypoints."""
+def encoder_feature_dim(head: str, feature_dim: int = 512, num_filters: int = 32) -> int:
+    """Width of z: `feature_dim` for the paper's dense head, 2 x filters for keypoints."""
     if head not in HEADS:
         raise ValueError(f"unknown encoder head {head!r}; valid: {', '.join(HEADS)}")
-    return feature_dim if head == "dense" else 2 * num_filters * views
+    return feature_dim if head == "dense" else 2 * num_filters
 
 
 class _ConvParams(nn.Module):
@@ -174,28 +169,20 @@ class Encoder(nn.Module):
     (Conv_0..Conv_3, then Dense_0 + LayerNorm_0 or the keypoints' inverse_temperature),
     so params are interchangeable between impls.
     head="dense": the paper's (z has feature_dim); "keypoints": spatial softmax (z has
-    2 x num_filters x views; feature_dim is unused).
+    2 x num_filters; feature_dim is unused).
     ``chunk`` = images per lax.map step of the fast conv stack.
-    ``views`` > 1 (keypoints head): per-view keypoints (module doc).
     """
     feature_dim: int = 512
     impl: str = "fast"
     num_filters: int = 32
     chunk: int = 2
     head: str = "dense"
-    views: int = 1
 
     @nn.compact
     def __call__(self, obs):
         lead = obs.shape[:-3]
         hgt, wid, cin = obs.shape[-3:]
-        views = self.views
-        if views > 1 and (self.head != "keypoints" or wid % views):
-            raise ValueError(f"views={views} needs the keypoints head and a width divisible by it (got {wid})")
         x = obs.reshape((-1, hgt, wid, cin)).astype(jnp.float32) / 255.0 - 0.5
-        if views > 1:  # each view its own image: [b, H, V*W, C] -> [b*V, H, W, C]
-            wid //= views
-            x = x.reshape(-1, hgt, views, wid, cin).transpose(0, 2, 1, 3, 4).reshape(-1, hgt, wid, cin)
         bsz = x.shape[0]
         nf = self.num_filters
         if self.impl == "conv":
@@ -217,35 +204,25 @@ class Encoder(nn.Module):
             h = h.reshape((nchunks * ch,) + h.shape[2:])[:bsz]
         else:
             raise ValueError(f"unknown impl {self.impl!r}")
-        dim = encoder_feature_dim(self.head, self.feature_dim, nf, views)
+        dim = encoder_feature_dim(self.head, self.feature_dim, nf)
         if self.head == "keypoints":
             # Initial temperature 0.1: ReLU maps of O(1) give peaked but not one-hot attention.
             inv_t = self.param("inverse_temperature", nn.initializers.constant(10.0), (nf,), jnp.float32)
             h = spatial_softmax(h, inv_t)
-            if views > 1:  # [b*V, 2C] -> x of every (view, channel), then y; x into view v's share
-                h = h.reshape(-1, views, 2, nf)
-                xs = (h[:, :, 0] + 1.0 + 2.0 * jnp.arange(views)[:, None]) / views - 1.0
-                h = jnp.concatenate([xs.reshape(-1, views * nf), h[:, :, 1].reshape(-1, views * nf)], -1)
         else:
             h = nn.Dense(self.feature_dim, name="Dense_0")(h.reshape(bsz, -1))
             h = jnp.tanh(nn.LayerNorm(name="LayerNorm_0")(h))
         return h.reshape(lead + (dim,))
 
 
-def random_shift(rng, images, pad: int = 4, views: int = 1):
+def random_shift(rng, images, pad: int = 4):
     """DrQ random shift: replicate-pad by ``pad`` then random-crop back to HxW.
 
     images: [..., H, W, C] (any dtype, e.g. uint8); each image gets its own
-    integer shift in [-pad, pad] per axis (with ``views`` > 1, each of its side-by-side
-    views its own, so no view's pixels enter another's). Jittable and vmappable; pad=0 is identity.
+    integer shift in [-pad, pad] per axis. Jittable and vmappable; pad=0 is identity.
     """
     if pad == 0:
         return images
-    if views > 1:
-        *lead, h, w, c = images.shape
-        split = images.reshape(tuple(lead) + (h, views, w // views, c))
-        split = jnp.moveaxis(split, -3, -4)  # [..., V, H, W/V, C]
-        return jnp.moveaxis(random_shift(rng, split, pad), -4, -3).reshape(images.shape)
     lead = images.shape[:-3]
     h, w, c = images.shape[-3:]
     flat = images.reshape((-1, h, w, c))

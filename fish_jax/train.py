@@ -46,7 +46,7 @@ def make_ot_view(demo_feats, config: "TrainConfig") -> Callable:
     keypoint features (roles from the demo features [N, T, D]); the same view applies to
     rollout and demo features."""
     if config.ot_features == "relational":
-        roles = keypoint_roles(demo_feats, views=config.views)
+        roles = keypoint_roles(demo_feats)
         return lambda z: relational_features(z, roles)
     if config.ot_dims is not None:
         idx = np.asarray(config.ot_dims)
@@ -114,13 +114,6 @@ class TrainConfig:
     # the robot keypoints' offsets from the placed object's, at unit RMS over the demo
     # frames (fish_jax.relational.robot_offsets / robot_offsets_scale; roles read off the demos).
     agent_features: str = struct.field(pytree_node=False, default="z")
-    # Camera views side by side in each image (the env's `len(views)`): the relational views
-    # pair each keypoint with the object keypoints of its own view (fish_jax.relational).
-    views: int = struct.field(pytree_node=False, default=1)
-    # With several views, the keypoint encoder's conv stack runs on each view alone and
-    # each channel gives one keypoint per view (fish_jax.encoder); False: one spatial
-    # softmax over the whole side-by-side image (session 14's).
-    keypoints_per_view: bool = struct.field(pytree_node=False, default=False)
     # "pixels": features from the BC encoder; "state": the env's `obs` already returns
     # privileged features, used as z as they are (a perception-free diagnostic; no phase 1).
     observation: str = struct.field(pytree_node=False, default="pixels")
@@ -195,13 +188,7 @@ def bc_policy(config: TrainConfig, action_dim: int) -> BCPolicy:
     """The BC model (encoder and heads) that `config`'s phase 1 trains; every reader of
     the cached BC parameters builds it here, so the two cannot drift apart."""
     return BCPolicy(action_dim=action_dim, feature_dim=config.feature_dim, encoder_head=config.encoder,
-                    num_filters=config.encoder_filters, remaining_head=config.bc_aux_weight > 0,
-                    views=encoder_views(config))
-
-
-def encoder_views(config: TrainConfig) -> int:
-    """Views the encoder splits its input into: the env's with `keypoints_per_view`, else 1."""
-    return config.views if config.keypoints_per_view else 1
+                    num_filters=config.encoder_filters, remaining_head=config.bc_aux_weight > 0)
 
 
 def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
@@ -232,16 +219,11 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"encoder_filters must be a positive int, got {config.encoder_filters!r}")
     else:
         config = config.replace(feature_dim=encoder_feature_dim(config.encoder, config.feature_dim,
-                                                                config.encoder_filters, encoder_views(config)))
+                                                                config.encoder_filters))
     if config.ot_dims is not None and (not config.ot_dims or not all(
             isinstance(i, int) and 0 <= i < config.feature_dim for i in config.ot_dims)):
         raise ConfigError(f"ot_dims must be a non-empty tuple of feature indices in [0, {config.feature_dim}), "
                           f"got {config.ot_dims!r}")
-    if not (isinstance(config.views, int) and config.views >= 1):
-        raise ConfigError(f"views must be a positive int (camera views per image), got {config.views!r}")
-    if config.keypoints_per_view and (config.views < 2 or config.observation != "pixels"
-                                      or config.encoder != "keypoints"):
-        raise ConfigError("keypoints_per_view needs several camera views, pixels and the keypoint encoder")
     if config.ot_features not in OT_FEATURES:
         raise ConfigError(f"unknown OT features {config.ot_features!r}; valid: {', '.join(OT_FEATURES)}")
     if config.ot_features == "relational" and (config.observation != "pixels" or config.encoder != "keypoints"
@@ -298,7 +280,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                                                  demo_actions)
         ctx = {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
         if config.agent_features in ("relational", "deviation"):  # read off the demos once, not per step
-            roles = keypoint_roles(demo_feats, views=config.views)
+            roles = keypoint_roles(demo_feats)
             scale = robot_offsets_scale(demo_feats, roles)
             ctx["agent_view"] = (roles, scale)
             if config.agent_features == "deviation":  # the demos' own relational views [N, T+1, D]

@@ -100,33 +100,6 @@ def test_keypoints_head_fast_matches_conv_and_has_2c_features(setup):
         np.testing.assert_allclose(a, b, rtol=1e-4, atol=1e-4 * float(jnp.abs(b).max()) + 1e-7)
 
 
-def test_per_view_keypoints_are_each_views_own_mapped_into_its_share_of_the_image():
-    """views=2: the same weights on each view alone; view v's x lands in [-1 + v, v]."""
-    obs = jax.random.randint(jax.random.PRNGKey(3), (2, 84, 168, 3), 0, 256).astype(jnp.uint8)
-    two, one = Encoder(head="keypoints", views=2, chunk=2), Encoder(head="keypoints", chunk=2)
-    params = two.init(jax.random.PRNGKey(0), obs)
-    assert jax.tree.structure(params) == jax.tree.structure(one.init(jax.random.PRNGKey(0), obs[:, :, :84]))
-    z = jax.jit(two.apply)(params, obs)
-    assert z.shape == (2, 128)
-    left, right = one.apply(params, obs[:, :, :84]), one.apply(params, obs[:, :, 84:])
-    np.testing.assert_allclose(z[:, :32], (left[:, :32] + 1) / 2 - 1, atol=1e-6)
-    np.testing.assert_allclose(z[:, 32:64], (right[:, :32] + 1) / 2, atol=1e-6)
-    np.testing.assert_allclose(z[:, 64:96], left[:, 32:], atol=1e-6)
-    np.testing.assert_allclose(z[:, 96:], right[:, 32:], atol=1e-6)
-    with pytest.raises(ValueError, match="keypoints head"):
-        Encoder(views=2).init(jax.random.PRNGKey(0), obs)
-
-
-def test_random_shift_per_view_keeps_each_view_to_itself():
-    # view 0 all 10s, view 1 all 200s: no shifted view may contain the other's pixels
-    imgs = jnp.concatenate([jnp.full((6, 84, 84, 3), 10, jnp.uint8), jnp.full((6, 84, 84, 3), 200, jnp.uint8)], 2)
-    imgs = imgs.at[:, 40:44, 40:44].set(0).at[:, 40:44, 124:128].set(0)  # a mark in each view
-    out = np.asarray(random_shift(jax.random.PRNGKey(1), imgs, 4, views=2))
-    assert set(np.unique(out[:, :, :84])) == {0, 10} and set(np.unique(out[:, :, 84:])) == {0, 200}
-    marks = [[tuple(np.argwhere(out[i, :, 84 * v:84 * (v + 1), 0] == 0).min(0)) for v in range(2)] for i in range(6)]
-    assert any(left != right for left, right in marks)  # an image's two views get their own shifts
-
-
 def test_spatial_softmax_finds_a_peak():
     from fish_jax.encoder import spatial_softmax
     h = jnp.zeros((1, 35, 35, 2)).at[0, 5, 30, 0].set(1.0).at[0, 17, 0, 1].set(1.0)

@@ -40,10 +40,6 @@ def test_config_errors(peg_env):
         make_train(fns, demos, TrainConfig(observation="state", agent_features="pixels"))
     with pytest.raises(ConfigError, match="needs the keypoint encoder"):
         make_train(fns, demos, TrainConfig(observation="state", agent_features="relational"))
-    with pytest.raises(ConfigError, match="views must be a positive int"):
-        make_train(fns, demos, TrainConfig(observation="state", views=0))
-    with pytest.raises(ConfigError, match="keypoints_per_view needs several camera views"):
-        make_train(fns, demos, TrainConfig(observation="state", keypoints_per_view=True, views=2))
 
 
 def test_action_tiles_keep_the_papers_ratio_to_the_feature_width(peg_env):
