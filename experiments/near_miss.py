@@ -80,13 +80,12 @@ def main(argv=None):
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seed", type=int, default=0, help="BC encoder seed (cached)")
     p.add_argument("--placements", type=int, default=24)
-    p.add_argument("--encoder-filters", type=int, default=None, help="conv filters per layer (default 32)")
     args = p.parse_args(argv)
 
     env = envs.make("peg_in_cup")
     demos = common.get_demos(env)
     fns = common.env_fns(env)
-    cfg = TrainConfig(**pipeline.bc_recipe(env.name, filters=args.encoder_filters),
+    cfg = TrainConfig(**pipeline.bc_recipe(env.name),
                       **pipeline.ot_recipe(env.name, pipeline.BC_ENCODER[env.name])).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
     _, k_bc, _ = common.seed_keys([args.seed])

@@ -35,11 +35,10 @@ AGENT_FEATURES = {("peg_in_cup", "keypoints"): "deviation"}
 FISH_BASE = {("peg_in_cup", "keypoints"): "openloop"}
 
 
-def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None, filters=None) -> dict:
+def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None) -> dict:
     """The phase-1 TrainConfig fields for `task`; each argument given overrides the recipe."""
     encoder = encoder or BC_ENCODER.get(task, "dense")
     return dict(bc_steps=steps or BC_STEPS.get(task, 1000), encoder=encoder,
-                encoder_filters=filters or TrainConfig.encoder_filters,
                 bc_pad=BC_PAD.get((task, encoder), 4) if pad is None else pad,
                 bc_aux_weight=float(BC_AUX.get(task, 0.0) if aux is None else aux))
 
@@ -231,7 +230,7 @@ def map_on_threads(fn, items, workers: int, interrupt_note: str | None = None) -
 
 def build_config(args, env) -> TrainConfig:
     method = "fish" if args.method == "reward-check" else args.method
-    bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux, args.encoder_filters)
+    bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux)
     ot = ot_recipe(env.name, bc["encoder"], args.observation, args.ot_features, args.ot_cost, args.ot_dims)
     agent = agent_recipe(env.name, bc["encoder"], args.observation, args.agent_features, args.base,
                          env.task.base_policy)
@@ -247,7 +246,7 @@ def build_config(args, env) -> TrainConfig:
 # TrainConfig fields removed from the code, each at the value that ran what remains: in
 # an old run's record they count as equal at that value (a resume of the same config).
 RETIRED_FIELDS = {"play_episodes": 0, "bc_motion_weight": 1.0, "bc_play_batch": 8, "object_frame": "each",
-                  "views": 1, "keypoints_per_view": False}
+                  "views": 1, "keypoints_per_view": False, "encoder_filters": 32}
 
 
 def config_differences(old: dict, record: dict) -> set:
@@ -278,7 +277,6 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     """BC params per seed, from the cache where present (keyed by task, seed, recipe, demos)."""
     digest = common.demos_digest(demos)
     variant = "" if cfg.encoder == "dense" else f"_{cfg.encoder}"  # the paper's recipe keeps the old names
-    variant += f"_f{cfg.encoder_filters}" if cfg.encoder_filters != TrainConfig.encoder_filters else ""
     variant += f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else ""
     paths = [os.path.join(cache_dir, env.name,
                           f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_pad{cfg.bc_pad}{variant}_{digest}")

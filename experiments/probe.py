@@ -53,7 +53,6 @@ def main(argv=None):
     p.add_argument("--bc-pad", type=int, default=None, help="default: the task's recipe")
     p.add_argument("--encoder", default=None, choices=HEADS, help="default: the task's recipe")
     p.add_argument("--bc-aux", type=float, default=None, help="default: the task's recipe")
-    p.add_argument("--encoder-filters", type=int, default=None, help="conv filters per layer (default 32)")
     p.add_argument("--shadows", action="store_true", help="render the lights' shadows (demos and BC remade)")
     p.add_argument("--image-size", type=int, default=84, help="pixels per side")
     p.add_argument("--episodes", type=int, default=200)
@@ -61,8 +60,8 @@ def main(argv=None):
     env = envs.make("peg_in_cup", shadows=args.shadows, image_size=args.image_size)
     demos = common.get_demos(env)
     fns = common.env_fns(env)
-    cfg = TrainConfig(**pipeline.bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux,
-                                                args.encoder_filters)).for_env(fns)
+    cfg = TrainConfig(**pipeline.bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder,
+                                           args.bc_aux)).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
     _, k_bc, _ = common.seed_keys([args.seed])
     bc = jax.tree.map(lambda x: x[0], pipeline.phase1(program, cfg, env, demos, [args.seed], k_bc,
@@ -94,7 +93,7 @@ def main(argv=None):
     rmse = lambda sq: float(np.sqrt(sq.mean()))
     lams = [10.0 ** k for k in range(-3, 3)]
     print(f"BC {cfg.bc_steps} steps, pad {cfg.bc_pad}, {cfg.encoder} head, aux {cfg.bc_aux_weight:g}, "
-          f"{cfg.encoder_filters} filters, seed {args.seed}: ridge readouts from z, RMSE")
+          f"seed {args.seed}: ridge readouts from z, RMSE")
     for target, ys in (("cup - tip", cup - tip), ("tip", tip), ("cup", cup)):
         for name, steps in (("approach", slice(4, 12)), ("insertion", slice(12, env.episode_length))):
             zs, rs = z[:, steps], ys[:, steps]

@@ -61,8 +61,6 @@ def parse_args(argv=None):
     p.add_argument("--bc-pad", type=int, default=None, help="BC random-shift pad in pixels (default: per task)")
     p.add_argument("--encoder", default=None, choices=HEADS,
                    help="encoder head: the paper's dense layer or a spatial-softmax keypoint layer (default: per task)")
-    p.add_argument("--encoder-filters", type=int, default=None,
-                   help="conv filters per encoder layer (default: 32, the paper's)")
     p.add_argument("--bc-aux", type=float, default=None,
                    help="weight of BC's remaining-motion target, 0 = the paper's BC (default: per task)")
     p.add_argument("--seed-frames", type=int, default=260, help="online frames before the first update")
@@ -113,8 +111,7 @@ def parse_args(argv=None):
             p.error(f"--ot-dims must be a comma list of integers, got {args.ot_dims!r}")
     if args.bc_aux is not None and args.bc_aux < 0:
         p.error("--bc-aux must be >= 0")
-    for name in ("frames", "parallel_envs", "eval_every", "chunk", "bc_batch", "ddpg_hidden", "ddpg_batch",
-                 "encoder_filters"):
+    for name in ("frames", "parallel_envs", "eval_every", "chunk", "bc_batch", "ddpg_hidden", "ddpg_batch"):
         if getattr(args, name) is not None and getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be >= 1")
     args.out = args.out or os.path.join("runs", f"{args.task}-{args.method}")

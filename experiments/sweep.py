@@ -64,7 +64,7 @@ def main(argv=None):
     ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}
     top_over = {k: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if not k.startswith("ddpg.")}
     recipe = pipeline.bc_recipe(env.name, *(top_over.pop(k, None) for k in ("bc_steps", "bc_pad", "encoder",
-                                                                             "bc_aux_weight", "encoder_filters")))
+                                                                             "bc_aux_weight")))
     recipe.update(pipeline.ot_recipe(env.name, recipe["encoder"], args.observation,
                                      *(top_over.pop(k, None) for k in ("ot_features", "ot_cost", "ot_dims"))))
     recipe.update(pipeline.agent_recipe(env.name, recipe["encoder"], args.observation,
@@ -105,8 +105,7 @@ def main(argv=None):
             f.write(json.dumps({"overrides": args.overrides, "reward": args.reward, "seeds": seeds,
                                 "observation": args.observation,
                                 "base_val_success": float(np.asarray(base["success"]).mean()),
-                                "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad, "encoder": cfg.encoder, "aux": cfg.bc_aux_weight,
-                                       "filters": cfg.encoder_filters},
+                                "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad, "encoder": cfg.encoder, "aux": cfg.bc_aux_weight},
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
                                 "agent": cfg.agent_features, "base": cfg.base,
                                 **({"image_size": env.image_size} if env.image_size != 84 else {}),

@@ -133,9 +133,8 @@ class TrainConfig:
     bc_steps: int = struct.field(pytree_node=False, default=1000)
     bc_batch: int = struct.field(pytree_node=False, default=32)  # the CLI default too
     knn_k: int = struct.field(pytree_node=False, default=5)
-    feature_dim: int = struct.field(pytree_node=False, default=512)  # dense head; keypoints: 2 x filters
+    feature_dim: int = struct.field(pytree_node=False, default=512)  # dense head; keypoints: 2 x 32 filters
     encoder: str = struct.field(pytree_node=False, default="dense")  # encoder head: dense | keypoints
-    encoder_filters: int = struct.field(pytree_node=False, default=32)  # per conv layer (the paper's 32)
     bc_pad: int = struct.field(pytree_node=False, default=4)  # random-shift augmentation, pixels
     bc_lr: float = 1e-4
     # Weight of BC's auxiliary remaining-motion target (fish_jax.bc; 0 = the paper's BC).
@@ -188,7 +187,7 @@ def bc_policy(config: TrainConfig, action_dim: int) -> BCPolicy:
     """The BC model (encoder and heads) that `config`'s phase 1 trains; every reader of
     the cached BC parameters builds it here, so the two cannot drift apart."""
     return BCPolicy(action_dim=action_dim, feature_dim=config.feature_dim, encoder_head=config.encoder,
-                    num_filters=config.encoder_filters, remaining_head=config.bc_aux_weight > 0)
+                    remaining_head=config.bc_aux_weight > 0)
 
 
 def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
@@ -215,11 +214,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         config = config.replace(feature_dim=int(demos.pixels.shape[-1]))
     elif config.encoder not in HEADS:
         raise ConfigError(f"unknown encoder head {config.encoder!r}; valid: {', '.join(HEADS)}")
-    elif not (isinstance(config.encoder_filters, int) and config.encoder_filters > 0):
-        raise ConfigError(f"encoder_filters must be a positive int, got {config.encoder_filters!r}")
     else:
-        config = config.replace(feature_dim=encoder_feature_dim(config.encoder, config.feature_dim,
-                                                                config.encoder_filters))
+        config = config.replace(feature_dim=encoder_feature_dim(config.encoder, config.feature_dim))
     if config.ot_dims is not None and (not config.ot_dims or not all(
             isinstance(i, int) and 0 <= i < config.feature_dim for i in config.ot_dims)):
         raise ConfigError(f"ot_dims must be a non-empty tuple of feature indices in [0, {config.feature_dim}), "

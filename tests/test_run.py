@@ -96,7 +96,6 @@ def test_bad_input(tmp_path, capsys, cache, full_run):
     _fails(["--bc-pad", "-1", "--out", out], capsys, "--bc-pad must be >= 0")
     _fails(["--bc-aux", "-1", "--out", out], capsys, "--bc-aux must be >= 0")
     _fails(["--encoder", "pooled", "--out", out], capsys, "invalid choice")
-    _fails(["--encoder-filters", "0", "--out", out], capsys, "--encoder-filters must be >= 1")
     _fails(["--ot-dims", "2,x", "--out", out], capsys, "--ot-dims must be a comma list of integers")
     _fails(["--ot-dims", "2,99", "--out", out], capsys, "ot_dims must be")
     _fails(["--privileged", "agent,critic", "--out", out], capsys, "agent, base")

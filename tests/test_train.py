@@ -67,13 +67,6 @@ def test_keypoint_encoder_sets_the_feature_width(peg_env, peg_demos):
     assert first(carry.agent.actor) == 64 + 12 * 3  # tiles 100 x 64/512 -> 12
     with pytest.raises(ConfigError, match="valid: dense, keypoints"):
         make_train(fns, common.as_train_demos(peg_demos), TrainConfig(encoder="pooled"))
-    # A wider conv stack: 2 x 48 keypoints, and the convs' kernels follow.
-    wide = make_train(fns, common.as_train_demos(peg_demos), cfg.replace(encoder_filters=48))
-    bc = jax.eval_shape(wide.pretrain, jax.random.PRNGKey(0))[0]
-    assert jax.eval_shape(wide.init, jax.random.PRNGKey(0), bc)[1]["demo_feats"].shape[-1] == 96
-    assert bc["params"]["encoder"]["Conv_3"]["kernel"].shape == (3, 3, 48, 48)
-    with pytest.raises(ConfigError, match="encoder_filters must be a positive int"):
-        make_train(fns, common.as_train_demos(peg_demos), cfg.replace(encoder_filters=0))
 
 
 def test_privileged_parts_config_errors(peg_env, peg_demos):
