@@ -86,12 +86,8 @@ def ddpg_defaults(task: str) -> DDPGConfig:
 # compilation.  JAX's persistent cache cannot do this: lowering the same program twice
 # in one process can give equivalent modules that differ in text (helper functions
 # numbered or outlined differently), so their cache keys differ.  Code edited inside a
-# running process (a notebook's reload) needs `clear_compiled()`.
+# running process (a notebook's reload) needs `_COMPILED.clear()`.
 _COMPILED: dict = {}
-
-
-def clear_compiled() -> None:
-    _COMPILED.clear()
 
 
 def program_key(record: dict, env, demos) -> str:

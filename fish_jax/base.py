@@ -1,11 +1,8 @@
 """Phase-1 base policies as pure functions: open-loop replay, VINN (kNN-LWR), BC.
 
-All take encoder features, never privileged state.  The progress-forcing variant of
-VINN (the FISH code's default) carries its state explicitly.
+All take encoder features, never privileged state.
 """
 from __future__ import annotations
-
-from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,29 +27,6 @@ def knn_lwr(query: jax.Array, keys: jax.Array, values: jax.Array, k: int) -> jax
     neg, idx = jax.lax.top_k(-d, k)
     w = jax.nn.softmax(neg)
     return w @ values[idx]
-
-
-class ProgressState(NamedTuple):
-    """Recently chosen demo-frame indices (-1 = empty) for progress-forcing VINN."""
-    recent: jax.Array  # int32 [buffer]
-
-
-def progress_init(buffer: int = 10) -> ProgressState:
-    return ProgressState(recent=-jnp.ones((buffer,), jnp.int32))
-
-
-def knn_progress(query: jax.Array, keys: jax.Array, values: jax.Array, state: ProgressState,
-                 k: int = 4):
-    """The FISH code's VINN: one neighbour, the nearest of the top k not chosen recently.
-
-    Returns (action [A], new state).  If all top-k were chosen recently, the nearest is used.
-    """
-    d = jnp.sum((keys - query) ** 2, -1)
-    _, idx = jax.lax.top_k(-d, k)
-    fresh = ~jnp.any(idx[:, None] == state.recent[None, :], axis=1)
-    pick = jnp.where(fresh.any(), idx[jnp.argmax(fresh)], idx[0])
-    recent = jnp.roll(state.recent, 1).at[0].set(pick)
-    return values[pick], ProgressState(recent=recent)
 
 
 def demo_keys_values(demo_feats: jax.Array, demo_actions: jax.Array):

@@ -2,8 +2,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from fish_jax.base import (demo_keys_values, knn_lwr, knn_progress, nearest_demo, openloop_action,
-                           progress_init)
+from fish_jax.base import demo_keys_values, knn_lwr, nearest_demo, openloop_action
 
 
 def test_knn_lwr_matches_brute_force():
@@ -33,14 +32,3 @@ def test_openloop_and_nearest_demo():
     assert int(nearest_demo(jnp.full(4, 1.9), feats)) == 2
     keys, values = demo_keys_values(feats, jnp.zeros((3, 4, 2)))
     assert keys.shape == (12, 4) and values.shape == (12, 2)
-
-
-def test_progress_forcing_moves_along_the_demo():
-    keys = jnp.arange(10, dtype=jnp.float32)[:, None]
-    values = jnp.arange(10, dtype=jnp.float32)[:, None]
-    state = progress_init(3)
-    picks = []
-    for _ in range(3):  # the same query: a fresh neighbour each time
-        a, state = knn_progress(jnp.array([4.0]), keys, values, state, k=4)
-        picks.append(float(a[0]))
-    assert len(set(picks)) == 3 and picks[0] == 4.0
