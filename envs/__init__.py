@@ -4,9 +4,8 @@ from __future__ import annotations
 import dataclasses
 
 from envs.core import Env, State, Task, validate_placements
-from envs.peg_in_cup import PegInCup
+from envs.tasks import REGISTRY as _TASKS
 
-_TASKS = {"peg_in_cup": PegInCup}
 TASKS = tuple(_TASKS)
 
 _ENV_KEYS = {"image_size", "frame_stack", "solver_iterations", "ls_iterations", "render", "shadows", "views", "full_width_views"}

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import envs
-from envs import peg_in_cup as pic
+from envs.tasks import peg_in_cup as pic
 
 OFFSET_SCALE = 0.2  # the residual's reach used by FISH (NOTES.md)
 

@@ -1,0 +1,4 @@
+"""The tasks, one module each; `REGISTRY` maps a task's name to its `Task` class (for `envs.make`)."""
+from envs.tasks.peg_in_cup import PegInCup
+
+REGISTRY = {"peg_in_cup": PegInCup}
