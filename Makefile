@@ -26,10 +26,10 @@ test-all: $(STAMP)
 	$(BIN)/python -m pytest -q $(ARGS)
 
 bench: $(STAMP)
-	$(BIN)/python -m experiments.bench $(ARGS)
+	$(BIN)/python -m experiments.benchmarks.bench $(ARGS)
 
 bench-e2e: $(STAMP)
-	$(BIN)/python -m experiments.bench --e2e $(ARGS)
+	$(BIN)/python -m experiments.benchmarks.bench --e2e $(ARGS)
 
 clean:
 	rm -rf $(VENV) .jax_cache .pytest_cache

@@ -1,9 +1,9 @@
-"""`python -m experiments.bench --quick` runs every benchmark at a small size, so the harness cannot rot."""
+"""`python -m experiments.benchmarks.bench --quick` runs every benchmark at a small size, so the harness cannot rot."""
 import json
 
 
 def test_bench_quick(tmp_path):
-    from experiments.bench import main
+    from experiments.benchmarks.bench import main
     res = main(["--quick", "--out", str(tmp_path)])
     for name in ("render", "env", "ot", "encoder", "seeds", "round"):
         assert name in res
@@ -18,7 +18,7 @@ def test_bench_quick(tmp_path):
 
 
 def test_goal_status_and_kept_notes():
-    from experiments.bench import NOTES_MARKER, goal_status, markdown
+    from experiments.benchmarks.bench import NOTES_MARKER, goal_status, markdown
     res = {"machine": {"cpus": 2}, "ot": {"episodes": 1, "demos": 1, "dim": 2, "by_T": {"25": {
         "jax_ms_per_pair": {"median": 1.0, "min": 1.0, "max": 1.0}, "speedup_vs_pot": 31.0}}},
         "seeds": {"frames_per_seed": 1, "note": "x", "compile_single_s": 1.0, "by_S": {"8": {
@@ -35,7 +35,7 @@ def test_goal_status_and_kept_notes():
 
 def test_e2e_refuses_a_cache_dir_that_is_not_empty(tmp_path, capsys):
     import pytest
-    from experiments.bench import main
+    from experiments.benchmarks.bench import main
     (tmp_path / "cache").mkdir()
     (tmp_path / "cache" / "x").write_text("warm")
     with pytest.raises(SystemExit) as e:

@@ -1,7 +1,7 @@
 """The near-miss probe's scores on hand-made returns, against brute-force counts."""
 import numpy as np
 
-from experiments.near_miss import per_frame_agreement, ranking_scores
+from experiments.diagnostics.near_miss import per_frame_agreement, ranking_scores
 
 
 def test_ranking_scores_count_pairs_within_a_placement_only():

@@ -1,7 +1,7 @@
 """The policy audit's scores on hand-made rollouts, against counts done by hand."""
 import numpy as np
 
-from experiments.policy_audit import audit_scores
+from experiments.diagnostics.policy_audit import audit_scores
 
 
 def test_audit_scores_count_within_placements_and_locate_the_outscoring_failures():

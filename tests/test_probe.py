@@ -1,7 +1,7 @@
 """The probe's ridge readout against NumPy's least squares."""
 import numpy as np
 
-from experiments.probe import _ridge_squared_errors
+from experiments.diagnostics.probe import _ridge_squared_errors
 
 
 def test_ridge_readout_matches_least_squares_and_shrinks_with_the_weight():

@@ -9,7 +9,7 @@ import pytest
 from mujoco import mjx
 
 from envs import render as R
-from experiments.bench import random_peg_datas
+from experiments.benchmarks.bench import random_peg_datas
 from tests.scenes import ALL_GEOMS_XML
 
 

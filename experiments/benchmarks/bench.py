@@ -15,7 +15,7 @@ import sys
 import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -178,7 +178,7 @@ def bench_ot(quick: bool) -> dict:
 
 def bench_encoder(quick: bool) -> dict:
     try:
-        from experiments.bench_encoder import bench_encoder as be
+        from experiments.benchmarks.bench_encoder import bench_encoder as be
     except ImportError as e:
         return {"skipped": f"encoder bench unavailable: {e}"}
     return be(batch=8 if quick else 64, reps=2 if quick else 10, quick=quick)
@@ -446,7 +446,7 @@ def markdown(results: dict, notes: str = "") -> str:
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m experiments.benchmarks.bench", description=__doc__)
     p.add_argument("--quick", action="store_true", help="small sizes (for the test suite)")
     p.add_argument("--only", default=None, help="comma list of: render,env,ot,encoder,seeds,round (writes "
                    "benchmarks_partial.json and BENCHMARKS_partial.md; the full run's files stay)")
@@ -455,7 +455,7 @@ def main(argv=None):
     p.add_argument("--cache-dir", default=None, help="with --e2e: an absent or empty directory for the run's "
                    "phase-1 cache, kept afterwards (default: a temporary one)")
     args = p.parse_args(argv)
-    root = os.path.join(os.path.dirname(__file__), "..")
+    root = os.path.join(os.path.dirname(__file__), "..", "..")
     out = args.out or root
     os.makedirs(out, exist_ok=True)
     if args.e2e:

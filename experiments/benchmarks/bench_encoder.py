@@ -1,6 +1,6 @@
 """Encoder benchmark: fish_jax.encoder (fast / plain conv) vs PyTorch CPU, same process.
 
-`python -m experiments.bench_encoder [--quick]` prints the result dict as JSON.
+`python -m experiments.benchmarks.bench_encoder [--quick]` prints the result dict as JSON.
 Times are ms per call: median, min, max over `reps` runs after 2 warm-up calls;
 fwd+bwd = gradient of sum(outputs) w.r.t. params (as in BC training).
 """

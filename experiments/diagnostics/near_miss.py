@@ -1,6 +1,6 @@
 """Near-miss probe: does the OT return rank a success above a near miss on the same placement?
 
-    python -m experiments.near_miss --seed 0
+    python -m experiments.diagnostics.near_miss --seed 0
 
 The reward check's pairwise accuracy compares the expert with the base policy, whose
 misses are far; what phase 2 must tell apart late in training is a peg that goes in
@@ -30,7 +30,7 @@ from __future__ import annotations
 import argparse
 import os
 
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
 
 RADII_CM = (0.0, 0.5, 1.0, 1.5, 1.8, 2.1, 2.4, 2.7, 3.0, 4.0)
 NEAR_MISS_CM = 2.5
@@ -70,13 +70,13 @@ def main(argv=None):
 
     import envs
     from envs.demos import demo_state_features
-    from envs.peg_in_cup import tip_position
+    from envs.tasks.peg_in_cup import tip_position
     from experiments import common, pipeline
     from fish_jax.bc import BCPolicy
     from fish_jax.ot import ot_rewards
     from fish_jax.train import TrainConfig, bc_policy, make_ot_view, make_train
 
-    p = argparse.ArgumentParser(prog="python -m experiments.near_miss", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m experiments.diagnostics.near_miss", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seed", type=int, default=0, help="BC encoder seed (cached)")
     p.add_argument("--placements", type=int, default=24)

@@ -1,8 +1,8 @@
 """Does the OT reward rank the trained policy's own rollouts?  (peg-in-cup)
 
-    python -m experiments.policy_audit --run runs/peg_in_cup-fish [--checkpoint final]
+    python -m experiments.diagnostics.policy_audit --run runs/peg_in_cup-fish [--checkpoint final]
 
-The reward check and `experiments.near_miss` score the OT reward on the expert's and
+The reward check and `experiments.diagnostics.near_miss` score the OT reward on the expert's and
 the base policy's rollouts; phase 2 learns from the rollouts its own residual makes.
 For each seed of a FISH run this rolls out the run's actor (and, for reference, the
 untrained actor phase 2 starts from) with phase 2's exploration noise, `--draws` times
@@ -23,14 +23,14 @@ import argparse
 import json
 import os
 
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
 
 
 def audit_scores(returns, success, final_dense, tip_offset):
     """Scores of one seed's rollouts, arrays [placements, draws] (tip_offset [.., 2], m)."""
     import numpy as np
 
-    from experiments.near_miss import ranking_scores
+    from experiments.diagnostics.near_miss import ranking_scores
     from experiments.reward_check import spearman
 
     miss_cm = np.linalg.norm(tip_offset, axis=-1) * 100
@@ -60,12 +60,12 @@ def main(argv=None):
     import numpy as np
 
     import envs
-    from envs.peg_in_cup import tip_position
+    from envs.tasks.peg_in_cup import tip_position
     from experiments import common
     from fish_jax.ddpg import DDPGConfig
     from fish_jax.train import TrainConfig, make_train
 
-    p = argparse.ArgumentParser(prog="python -m experiments.policy_audit", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m experiments.diagnostics.policy_audit", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run", required=True, help="a finished FISH run's --out directory")
     p.add_argument("--checkpoint", default="final", choices=("final", "latest"))

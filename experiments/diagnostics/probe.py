@@ -1,8 +1,8 @@
 """Linear probe: do the BC encoder's features say where the cup is relative to the peg
 at the steps where the residual must correct it?
 
-    python -m experiments.probe --seed 0            # the task's BC recipe
-    python -m experiments.probe --seed 0 --encoder dense --bc-pad 20
+    python -m experiments.diagnostics.probe --seed 0            # the task's BC recipe
+    python -m experiments.diagnostics.probe --seed 0 --encoder dense --bc-pad 20
 
 Rolls out the expert steering for a displaced goal (the cup plus a uniform offset of up
 to +-4 cm per axis, the size of VINN's error) on random placements, so that in the
@@ -23,7 +23,7 @@ from __future__ import annotations
 import argparse
 import os
 
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
 
 
 def _ridge_squared_errors(x_tr, y_tr, x_te, y_te, lam):
@@ -39,14 +39,14 @@ def main(argv=None):
     import numpy as np
 
     import envs
-    from envs.peg_in_cup import INNER_RADIUS, PEG_RADIUS, tip_position
+    from envs.tasks.peg_in_cup import INNER_RADIUS, PEG_RADIUS, tip_position
     from experiments import common, pipeline
     from fish_jax.bc import BCPolicy
     from fish_jax.encoder import HEADS
     from fish_jax.train import TrainConfig, bc_policy, make_train
 
     clearance = INNER_RADIUS - PEG_RADIUS  # how far off the cup's axis the peg still goes in
-    p = argparse.ArgumentParser(prog="python -m experiments.probe", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m experiments.diagnostics.probe", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--bc-steps", type=int, default=None, help="default: the task's recipe")

@@ -1,6 +1,6 @@
 """Development sweeps on *validation* placements (never the fixed evaluation set).
 
-    python -m experiments.sweep --seeds 0,1 --reward oracle ddpg.actor_lr=1e-5 ddpg.std=0.3
+    python -m experiments.diagnostics.sweep --seeds 0,1 --reward oracle ddpg.actor_lr=1e-5 ddpg.std=0.3
 
 Loads the cached phase-1 encoders (runs BC if missing), trains FISH with the given
 overrides of `TrainConfig` / `DDPGConfig` fields and prints per-round metrics, with the
@@ -17,7 +17,7 @@ import json
 import os
 import time
 
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
 
 VALIDATION_SEED = 2027
 
@@ -44,7 +44,7 @@ def main(argv=None):
     from experiments import common, pipeline
     from fish_jax.train import TrainConfig, make_train
 
-    p = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m experiments.diagnostics.sweep", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg_in_cup")
     p.add_argument("--seeds", default="0,1")

@@ -1,0 +1,1 @@
+"""Benchmarks: `python -m experiments.benchmarks.bench` (`make bench`) and the encoder's against PyTorch."""
