@@ -21,31 +21,16 @@ def env_fns(env: Env) -> EnvFns:
     return EnvFns(reset=env.reset, step=env.step, obs=lambda s: s.obs, success=lambda s: s.success,
                   dense_reward=env.dense_reward, sample_placements=env.sample_placements,
                   eval_placements=env.eval_placements, episode_length=env.episode_length,
-                  action_size=env.action_size, guide_mask=env.guide_mask, state_features=env.state_features)
+                  action_size=env.action_size, guide_mask=env.guide_mask)
 
 
 def train_inputs(env: Env, demos, cfg) -> tuple[EnvFns, Demos]:
-    """The EnvFns and Demos `make_train` needs for `cfg`: pixels, the state diagnostic's
-    privileged twin, or pixels plus the demos' state features for a privileged base."""
-    if cfg.observation == "state":
+    """The EnvFns and Demos `make_train` needs for `cfg`: the env's and the demos' pixels, or
+    with the identity encoder the state diagnostic's adapter (experiments.diagnostics.state)."""
+    if cfg.encoder == "identity":
+        from experiments.diagnostics.state import state_observation
         return state_observation(env, demos)
-    train_demos = as_train_demos(demos)
-    if "base" in cfg.privileged:
-        from envs.demos import demo_state_features
-        train_demos = train_demos._replace(state=jnp.asarray(demo_state_features(env, demos)))
-    return env_fns(env), train_demos
-
-
-def state_observation(env: Env, demos) -> tuple[EnvFns, Demos]:
-    """EnvFns and Demos for the perception-free diagnostic (`TrainConfig(observation="state")`):
-    a non-rendering twin of `env` whose obs are the privileged state features, and the
-    demos' state features (replayed) in place of their pixels."""
-    from envs.demos import demo_state_features
-    blind = Env(env.task, image_size=env.image_size, frame_stack=env.frame_stack,
-                solver_iterations=env.mj_model.opt.iterations, ls_iterations=env.mj_model.opt.ls_iterations,
-                render=False)
-    fns = env_fns(blind)._replace(obs=blind.state_features)
-    return fns, Demos(pixels=jnp.asarray(demo_state_features(env, demos)), actions=jnp.asarray(demos.actions))
+    return env_fns(env), as_train_demos(demos)
 
 
 def demos_cache_path(env: Env, cache_dir: str = DEFAULT_CACHE) -> str:

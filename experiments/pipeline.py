@@ -43,25 +43,22 @@ def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None) -> dict:
                 bc_aux_weight=float(BC_AUX.get(task, 0.0) if aux is None else aux))
 
 
-def ot_recipe(task: str, encoder: str, observation: str = "pixels", features=None, cost=None,
-              dims=None) -> dict:
-    """The OT-reward TrainConfig fields for `task` and encoder head; arguments given override.
-    `dims` (indices of z) select from z, so they make z the default features."""
-    recipe = OT_RECIPE.get((task, encoder), {}) if observation == "pixels" else {}
+def ot_recipe(task: str, encoder: str, features=None, cost=None, dims=None) -> dict:
+    """The OT-reward TrainConfig fields for `task` and encoder (the state diagnostic's
+    "identity" has no recipe); arguments given override.  `dims` (indices of z) select
+    from z, so they make z the default features."""
+    recipe = OT_RECIPE.get((task, encoder), {})
     default_features = "z" if dims is not None else recipe.get("ot_features", "z")
     return dict(ot_features=features or default_features, ot_dims=dims,
                 ot_cost=cost or recipe.get("ot_cost", "cosine"))
 
 
-def agent_recipe(task: str, encoder: str, observation: str = "pixels", features=None,
-                 base=None, task_base: str = TrainConfig.base) -> dict:
-    """Phase 2's recipe for `task`: FISH's base policy (TrainConfig.base: the recipe's, else
-    `task_base`, the task's own) and the actor's and critic's input (agent_features);
-    arguments given override."""
-    pixels = observation == "pixels"
-    default = AGENT_FEATURES.get((task, encoder), "z") if pixels else "z"
-    return dict(base=base or (FISH_BASE.get((task, encoder)) if pixels else None) or task_base,
-                agent_features=features or default)
+def agent_recipe(task: str, encoder: str, features=None, base=None, task_base: str = TrainConfig.base) -> dict:
+    """Phase 2's recipe for `task` and encoder: FISH's base policy (TrainConfig.base: the
+    recipe's, else `task_base`, the task's own) and the actor's and critic's input
+    (agent_features); arguments given override."""
+    return dict(base=base or FISH_BASE.get((task, encoder)) or task_base,
+                agent_features=features or AGENT_FEATURES.get((task, encoder), "z"))
 
 
 DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
@@ -226,15 +223,15 @@ def map_on_threads(fn, items, workers: int, interrupt_note: str | None = None) -
 
 def build_config(args, env) -> TrainConfig:
     method = "fish" if args.method == "reward-check" else args.method
-    bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux)
-    ot = ot_recipe(env.name, bc["encoder"], args.observation, args.ot_features, args.ot_cost, args.ot_dims)
-    agent = agent_recipe(env.name, bc["encoder"], args.observation, args.agent_features, args.base,
-                         env.task.base_policy)
+    # --observation state: the perception-free diagnostic's identity encoder (experiments.diagnostics.state)
+    encoder = "identity" if args.observation == "state" else args.encoder
+    bc = bc_recipe(env.name, args.bc_steps, args.bc_pad, encoder, args.bc_aux)
+    ot = ot_recipe(env.name, bc["encoder"], args.ot_features, args.ot_cost, args.ot_dims)
+    agent = agent_recipe(env.name, bc["encoder"], args.agent_features, args.base, env.task.base_policy)
     return TrainConfig(method=method, reward=args.reward,
                        frames=args.frames, **bc, **ot, **agent,
                        parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
-                       seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,
-                       privileged=args.privileged,
+                       seed_frames=args.seed_frames, schedule=args.schedule,
                        ddpg=ddpg_defaults(env.name).replace(batch_size=args.ddpg_batch,
                                                             **({"hidden": args.ddpg_hidden} if args.ddpg_hidden else {})))
 
@@ -242,7 +239,8 @@ def build_config(args, env) -> TrainConfig:
 # TrainConfig fields removed from the code, each at the value that ran what remains: in
 # an old run's record they count as equal at that value (a resume of the same config).
 RETIRED_FIELDS = {"play_episodes": 0, "bc_motion_weight": 1.0, "bc_play_batch": 8, "object_frame": "each",
-                  "views": 1, "keypoints_per_view": False, "encoder_filters": 32}
+                  "views": 1, "keypoints_per_view": False, "encoder_filters": 32, "observation": "pixels",
+                  "privileged": []}
 
 
 def config_differences(old: dict, record: dict) -> set:
@@ -330,7 +328,7 @@ def run_experiment(args, env, demos, eval_placements):
     t_start = time.time()
     timing = {}
     cfg = build_config(args, env)
-    state_obs = cfg.observation == "state"  # the perception-free diagnostic: no BC, no encoder
+    state_obs = cfg.encoder == "identity"  # the perception-free diagnostic: no BC, no encoder
     fns, train_demos = common.train_inputs(env, demos, cfg)
     program = make_train(fns, train_demos, cfg)
     cfg = cfg.for_env(fns)

@@ -21,7 +21,7 @@ def parse_args(argv=None):
     from experiments import common
     from fish_jax.encoder import HEADS
     from fish_jax.ot import COSTS
-    from fish_jax.train import AGENT_FEATURES, BASES, OT_FEATURES, PRIVILEGED
+    from fish_jax.train import AGENT_FEATURES, BASES, OT_FEATURES
     p = argparse.ArgumentParser(prog="python -m experiments.run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg_in_cup", help=f"one of: {', '.join(envs.TASKS)}")
@@ -52,10 +52,6 @@ def parse_args(argv=None):
     p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
                    help="state: the env's privileged state features in place of the BC encoder "
                         "(a perception-free diagnostic: no phase 1, no reward check, nothing rendered)")
-    p.add_argument("--privileged", default="",
-                   help="comma list of parts that see the env's privileged state features instead of pixel "
-                        "features, a diagnostic: agent (actor and critic), base (VINN); phase 1 and the "
-                        "OT reward stay on pixels")
     p.add_argument("--bc-steps", type=int, default=None, help="BC pretraining steps (default: per task)")
     p.add_argument("--bc-batch", type=int, default=32, help="BC batch size")
     p.add_argument("--bc-pad", type=int, default=None, help="BC random-shift pad in pixels (default: per task)")
@@ -94,12 +90,6 @@ def parse_args(argv=None):
                 "a single seed s is written 's,')")
     if args.method == "reward-check" and args.observation == "state":
         p.error("the reward check tests the BC encoder: it has no meaning with --observation state")
-    args.privileged = tuple(s.strip() for s in args.privileged.split(",") if s.strip())
-    if any(s not in PRIVILEGED for s in args.privileged) or len(set(args.privileged)) != len(args.privileged):
-        p.error(f"--privileged must be a comma list of distinct parts from: {', '.join(PRIVILEGED)}; "
-                f"got {','.join(args.privileged)!r}")
-    if args.privileged and args.observation == "state":
-        p.error("--privileged is a pixels diagnostic; --observation state is privileged throughout")
     if args.resume and args.overwrite:
         p.error("--resume and --overwrite exclude each other")
     if args.bc_pad is not None and args.bc_pad < 0:

@@ -5,12 +5,15 @@ Phase 2 runs rounds: P placements rolled out in parallel for one episode (base a
 + residual offset + exploration noise), each frame encoded once by the frozen encoder,
 OT rewards per episode against the demo features (or the privileged dense reward),
 whole episodes into the replay (the actor and critic see z or, with `agent_features`,
-a view of it read off the demos; with `privileged`, a diagnostic, the env's privileged
-state features), then the updates that keep one update per
+a view of it read off the demos), then the updates that keep one update per
 `frames_per_update` frames after the seed frames.  Deterministic evaluation on the
 fixed placements, all in parallel, every `eval_every` rounds.
 
 fish_jax never imports envs: the environment comes in as `EnvFns`, pure functions.
+Diagnostics are adapters over `EnvFns` and `Demos` (experiments/diagnostics): the
+perception-free one hands in privileged state features as the observations.  Two hooks
+stay here for it: `encoder="identity"` (no phase 1, z = the observation) and `ot_dims`
+(the OT reward on some of z's dimensions, the agent and VINN on all of them).
 For progress reports and checkpoints the same program is exposed in pieces:
 `program.init(rng, bc_params)` and `program.rounds(carry, ctx, n, start)` (a scan over n rounds);
 `train(rng)` is init followed by all rounds.
@@ -37,7 +40,7 @@ BASES = ("vinn", "openloop", "bc")  # FISH's base policies
 SCHEDULES = ("rounds", "interleaved")
 OT_FEATURES = ("z", "relational")
 AGENT_FEATURES = ("z", "relational", "deviation")
-PRIVILEGED = ("agent", "base")
+ENCODERS = HEADS + ("identity",)  # "identity": z is the observation itself (no phase 1)
 PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
 
 
@@ -80,7 +83,7 @@ class EnvFns(NamedTuple):
     """What FISH needs from an environment, as pure functions and static facts."""
     reset: Callable  # (rng, placement) -> state
     step: Callable  # (state, action) -> state
-    obs: Callable  # state -> uint8 pixels [H, W, C] (float features [F] with observation="state")
+    obs: Callable  # state -> uint8 pixels [H, W, C] (float features [F] with encoder="identity")
     success: Callable  # state -> bool
     dense_reward: Callable  # state -> float (privileged; oracle reward and diagnostics)
     sample_placements: Callable  # (rng, n) -> [n, P]
@@ -88,14 +91,11 @@ class EnvFns(NamedTuple):
     episode_length: int
     action_size: int
     guide_mask: Any  # [A]
-    # state -> float [F], privileged (the `privileged` diagnostics only); None if the env has none
-    state_features: Callable | None = None
 
 
 class Demos(NamedTuple):
-    pixels: jax.Array  # uint8 [N, T+1, H, W, C] (state features [N, T+1, F] with observation="state")
+    pixels: jax.Array  # uint8 [N, T+1, H, W, C] (float features [N, T+1, F] with encoder="identity")
     actions: jax.Array  # [N, T, A]
-    state: jax.Array | None = None  # privileged state features [N, T+1, F] (privileged=("base",) only)
 
 
 @struct.dataclass
@@ -104,8 +104,9 @@ class TrainConfig:
     base: str = struct.field(pytree_node=False, default="vinn")  # FISH's base: vinn | openloop | bc
     reward: str = struct.field(pytree_node=False, default="ot")  # ot | oracle
     ot_cost: str = struct.field(pytree_node=False, default="cosine")  # fish_jax.ot.COSTS
-    # Indices of z the OT reward compares (None: all of z).  With observation="state" this
-    # picks privileged features, e.g. peg-in-cup's relative ones (ARCHITECTURE.md).
+    # Indices of z the OT reward compares (None: all of z).  A diagnostic's hook: with the
+    # state diagnostic's identity encoder it picks privileged features, e.g. peg-in-cup's
+    # relative ones (ARCHITECTURE.md); an adapter cannot, as the agent and VINN see all of z.
     ot_dims: tuple | None = struct.field(pytree_node=False, default=None)
     # "z", or "relational": the keypoint encoder's robot keypoints relative to the placed
     # object, roles read off the demos (fish_jax.relational).
@@ -114,13 +115,6 @@ class TrainConfig:
     # the robot keypoints' offsets from the placed object's, at unit RMS over the demo
     # frames (fish_jax.relational.robot_offsets / robot_offsets_scale; roles read off the demos).
     agent_features: str = struct.field(pytree_node=False, default="z")
-    # "pixels": features from the BC encoder; "state": the env's `obs` already returns
-    # privileged features, used as z as they are (a perception-free diagnostic; no phase 1).
-    observation: str = struct.field(pytree_node=False, default="pixels")
-    # Diagnostics between pixels and "state": the listed parts see the env's privileged
-    # state features instead of pixel features: "agent" (actor and critic), "base" (VINN's
-    # kNN keys and queries).  Phase 1 and the OT reward stay on pixels.
-    privileged: tuple = struct.field(pytree_node=False, default=())
     frames: int = struct.field(pytree_node=False, default=2000)
     parallel_envs: int = struct.field(pytree_node=False, default=10)
     seed_frames: int = struct.field(pytree_node=False, default=260)
@@ -134,7 +128,9 @@ class TrainConfig:
     bc_batch: int = struct.field(pytree_node=False, default=32)  # the CLI default too
     knn_k: int = struct.field(pytree_node=False, default=5)
     feature_dim: int = struct.field(pytree_node=False, default=512)  # dense head; keypoints: 2 x 32 filters
-    encoder: str = struct.field(pytree_node=False, default="dense")  # encoder head: dense | keypoints
+    # The BC encoder's head: dense | keypoints; or "identity": the env's `obs` are features
+    # already, used as z as they are (the state diagnostic's adapter; no phase 1, no BC).
+    encoder: str = struct.field(pytree_node=False, default="dense")
     bc_pad: int = struct.field(pytree_node=False, default=4)  # random-shift augmentation, pixels
     bc_lr: float = 1e-4
     # Weight of BC's auxiliary remaining-motion target (fish_jax.bc; 0 = the paper's BC).
@@ -206,14 +202,13 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"the interleaved schedule needs seed_frames >= one round's frames "
                           f"({config.parallel_envs} x {env_fns.episode_length} = {round_frames}, got "
                           f"{config.seed_frames}): the reward scale is set from the first round's returns")
-    if config.observation not in ("pixels", "state"):
-        raise ConfigError(f"unknown observation {config.observation!r}; valid: pixels, state")
-    if config.observation == "state":
+    identity = config.encoder == "identity"
+    if identity:
         if "bc" in (config.method, config.base):
-            raise ConfigError("observation='state' has no BC encoder or head: use a vinn or openloop base")
+            raise ConfigError("encoder='identity' has no BC encoder or head: use a vinn or openloop base")
         config = config.replace(feature_dim=int(demos.pixels.shape[-1]))
     elif config.encoder not in HEADS:
-        raise ConfigError(f"unknown encoder head {config.encoder!r}; valid: {', '.join(HEADS)}")
+        raise ConfigError(f"unknown encoder head {config.encoder!r}; valid: {', '.join(ENCODERS)}")
     else:
         config = config.replace(feature_dim=encoder_feature_dim(config.encoder, config.feature_dim))
     if config.ot_dims is not None and (not config.ot_dims or not all(
@@ -222,27 +217,13 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                           f"got {config.ot_dims!r}")
     if config.ot_features not in OT_FEATURES:
         raise ConfigError(f"unknown OT features {config.ot_features!r}; valid: {', '.join(OT_FEATURES)}")
-    if config.ot_features == "relational" and (config.observation != "pixels" or config.encoder != "keypoints"
-                                               or config.ot_dims is not None):
-        raise ConfigError("ot_features='relational' needs the keypoint encoder (pixels, encoder='keypoints') "
-                          "and no ot_dims")
+    if config.ot_features == "relational" and (config.encoder != "keypoints" or config.ot_dims is not None):
+        raise ConfigError("ot_features='relational' needs the keypoint encoder (encoder='keypoints') and no ot_dims")
     if config.agent_features not in AGENT_FEATURES:
         raise ConfigError(f"unknown agent features {config.agent_features!r}; valid: {', '.join(AGENT_FEATURES)}")
-    if config.agent_features != "z" and (config.observation != "pixels" or config.encoder != "keypoints"):
+    if config.agent_features != "z" and config.encoder != "keypoints":
         raise ConfigError(f"agent_features={config.agent_features!r} needs the keypoint encoder")
-    privileged = tuple(config.privileged)
-    if any(p not in PRIVILEGED for p in privileged) or len(set(privileged)) != len(privileged):
-        raise ConfigError(f"privileged must list distinct parts, got {privileged!r}; valid: {', '.join(PRIVILEGED)}")
-    if privileged and config.observation != "pixels":
-        raise ConfigError("privileged parts are a pixels diagnostic; observation='state' is privileged throughout")
-    if privileged and env_fns.state_features is None:
-        raise ConfigError("privileged parts need the env's state_features")
-    if "base" in privileged and (demos.state is None or base_kind_of(config) != "vinn"):
-        raise ConfigError("privileged=('base',) needs a VINN base and the demos' state features (Demos.state)")
-    state_dim = int(jax.eval_shape(env_fns.state_features, jax.eval_shape(
-        env_fns.reset, jax.random.PRNGKey(0), jnp.asarray(env_fns.eval_placements)[0])).shape[-1]) if privileged else 0
-    agent_dim = state_dim if "agent" in privileged else config.feature_dim * (
-        2 if config.agent_features == "deviation" else 1)
+    agent_dim = config.feature_dim * (2 if config.agent_features == "deviation" else 1)
     config = config.for_env(env_fns).replace(ddpg=scale_action_tiles(config.ddpg, agent_dim))
     T, A, P = int(env_fns.episode_length), int(env_fns.action_size), config.parallel_envs
     mask = jnp.asarray(env_fns.guide_mask, jnp.float32)
@@ -251,20 +232,18 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     model = bc_policy(config, A)
     dcfg = config.ddpg
     base_kind = base_kind_of(config)
-    priv_agent, priv_base = "agent" in privileged, "base" in privileged
-    state_feats = jax.vmap(env_fns.state_features) if privileged else None
     updates_per_round = config.episode_frames // config.frames_per_update
     capacity = max(config.rounds, 1) * P
 
     def pretrain(rng, progress=None):
-        if config.observation == "state":
+        if identity:
             return {}, jnp.zeros((0,))
         return pretrain_bc(rng, model, demo_pixels, demo_actions, steps=config.bc_steps,
                            batch_size=config.bc_batch, lr=config.bc_lr, pad=config.bc_pad,
                            aux_weight=config.bc_aux_weight, progress=progress)
 
     def encode(bc_params, pixels):
-        if config.observation == "state":
+        if identity:
             return pixels.astype(jnp.float32)
         lead = pixels.shape[:-3]
         z = model.apply(bc_params, pixels.reshape((-1,) + pixels.shape[-3:]), method=BCPolicy.encode)
@@ -272,8 +251,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
 
     def make_context(bc_params):
         demo_feats = encode(bc_params, demo_pixels)  # [N, T+1, D]
-        keys, values = base_lib.demo_keys_values(jnp.asarray(demos.state, jnp.float32) if priv_base else demo_feats,
-                                                 demo_actions)
+        keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
         ctx = {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
         if config.agent_features in ("relational", "deviation"):  # read off the demos once, not per step
             roles = keypoint_roles(demo_feats)
@@ -283,12 +261,9 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                 ctx["demo_agent_views"] = robot_offsets(demo_feats, roles) / scale
         return ctx
 
-    def agent_view(ctx, z, priv, t, demo_idx):
-        """What the actor and critic see: z, its relational view (with "deviation", beside its
-        deviation from demo `demo_idx`'s at step t), or the privileged features (t and
-        demo_idx broadcast against z's leading axes)."""
-        if priv_agent:
-            return priv
+    def agent_view(ctx, z, t, demo_idx):
+        """What the actor and critic see: z or its relational view (with "deviation", beside its
+        deviation from demo `demo_idx`'s at step t; t and demo_idx broadcast against z's leading axes)."""
         if config.agent_features == "z":
             return z
         roles, scale = ctx["agent_view"]
@@ -305,8 +280,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         return model.apply(ctx["bc"], z, method=BCPolicy.act_from_features)
 
     def rollout(ctx, actor_params, placements, rng, with_frames=False, learner=None):
-        """P episodes in parallel -> dict of z [P,T+1,D], priv [P,T+1,F] (F = 0 unless
-        `privileged`), a_b [P,T+1,A], a_r [P,T,A], success [P], final_state (env states), ...
+        """P episodes in parallel -> dict of z [P,T+1,D], a_b [P,T+1,A], a_r [P,T,A], success [P],
+        final_state (env states), ...
 
         `learner` = (state, learn_step) runs state = learn_step(state, t) after every env
         step and acts with the latest actor, state[0].actor (the interleaved schedule); the
@@ -318,28 +293,24 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         demo_idx = jax.vmap(lambda z: base_lib.nearest_demo(z, ctx["demo_feats"]))(z0)
         bases = jax.vmap(base_action, in_axes=(None, 0, None, 0))
 
-        # privileged features of the current states (zeros of no width when unused)
-        priv_of = state_feats if privileged else (lambda st: jnp.zeros((n, 0)))
-
         def step(carry, t):
             states, z, key, agent, eps = carry
             key, k = jax.random.split(key)
-            priv = priv_of(states)
-            a_b = bases(ctx, priv if priv_base else z, t, demo_idx)
+            a_b = bases(ctx, z, t, demo_idx)
             actor = actor_params if learner is None else agent[0].actor
             if rng is not None:
                 eps = ddpg.correlated_noise(k, eps, dcfg.noise_corr)
             if actor is None:
                 a_r, a = jnp.zeros_like(a_b), a_b
             else:
-                a_r, a = ddpg.act(dcfg, actor, agent_view(ctx, z, priv, t, demo_idx), a_b, mask,
+                a_r, a = ddpg.act(dcfg, actor, agent_view(ctx, z, t, demo_idx), a_b, mask,
                                   eps=None if rng is None else eps)
             states = jax.vmap(env_fns.step)(states, a)
             z_next = encode(ctx["bc"], jax.vmap(env_fns.obs)(states))
             dense = jax.vmap(env_fns.dense_reward)(states)
             if learner is not None:
                 agent = learner[1](agent, t)
-            return (states, z_next, key, agent, eps), (z, priv, a_b, a_r, dense,
+            return (states, z_next, key, agent, eps), (z, a_b, a_r, dense,
                                                        jax.vmap(env_fns.obs)(states) if with_frames else None)
 
         key = jax.random.PRNGKey(0) if rng is None else rng
@@ -347,14 +318,13 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         agent0 = None if learner is None else learner[0]
         # the AR(1) noise's start (unused by the deterministic policy, rng=None)
         eps0 = jnp.zeros((n, A)) if rng is None else jax.random.normal(jax.random.fold_in(key, T), (n, A))
-        (states, z_last, _, agent, _), (zs, privs, a_bs, a_rs, dense, obs) = jax.lax.scan(
+        (states, z_last, _, agent, _), (zs, a_bs, a_rs, dense, obs) = jax.lax.scan(
             step, (states, z0, key, agent0, eps0), jnp.arange(T))
-        priv_last = priv_of(states)
-        a_b_last = bases(ctx, priv_last if priv_base else z_last, jnp.asarray(T), demo_idx)
+        a_b_last = bases(ctx, z_last, jnp.asarray(T), demo_idx)
         tr = lambda x: jnp.swapaxes(x, 0, 1)
         with_last = lambda xs, last: jnp.concatenate([tr(xs), last[:, None]], 1)
         frames = jnp.concatenate([obs0[:, None], tr(obs)], 1) if with_frames else None
-        return {"z": with_last(zs, z_last), "priv": with_last(privs, priv_last),
+        return {"z": with_last(zs, z_last),
                 "a_b": with_last(a_bs, a_b_last), "a_r": tr(a_rs), "dense": tr(dense),
                 "success": jax.vmap(env_fns.success)(states).astype(jnp.float32), "final_state": states,
                 "demo_idx": demo_idx,
@@ -434,7 +404,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         rewards = episode_rewards(ctx, ep)
         returns = rewards.sum(-1)
         scale = jnp.where(c.round == 0, auto_reward_scale(returns, config.reward_scale_target), c.reward_scale)
-        views = agent_view(ctx, ep["z"], ep["priv"], jnp.arange(T + 1)[None], ep["demo_idx"][:, None])
+        views = agent_view(ctx, ep["z"], jnp.arange(T + 1)[None], ep["demo_idx"][:, None])
         replay = replay_add(c.replay, views, ep["a_b"], ep["a_r"], rewards)
         frames = c.frames + P * T
         if config.schedule == "rounds":

@@ -98,8 +98,6 @@ def test_bad_input(tmp_path, capsys, cache, full_run):
     _fails(["--encoder", "pooled", "--out", out], capsys, "invalid choice")
     _fails(["--ot-dims", "2,x", "--out", out], capsys, "--ot-dims must be a comma list of integers")
     _fails(["--ot-dims", "2,99", "--out", out], capsys, "ot_dims must be")
-    _fails(["--privileged", "agent,critic", "--out", out], capsys, "agent, base")
-    _fails(["--privileged", "agent", "--observation", "state", "--out", out], capsys, "privileged throughout")
     assert not os.path.exists(out)
     existing = tmp_path / "existing"
     existing.mkdir()
@@ -203,7 +201,7 @@ def test_state_observation_diagnostic(tmp_path, cache):
     res = main(TINY + ["--observation", "state", "--reward", "oracle", "--out", out, "--cache-dir", cache])
     assert 0 <= res["success_mean"] <= 1 and res["timing_s"]["phase1_bc"] < 1
     with open(os.path.join(out, "config.json")) as f:
-        assert json.load(f)["observation"] == "state"
+        assert json.load(f)["encoder"] == "identity"
     h = _history(out)
     assert h[-1]["updates"][0] == 20 and all(np.isfinite(h[-1]["critic_loss"]))
     assert not os.path.exists(os.path.join(out, "checkpoints", "phase1"))

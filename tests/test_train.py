@@ -1,19 +1,23 @@
-"""make_train's perception-free diagnostic: privileged state features in place of z."""
+"""make_train's config checks and shapes; the perception-free diagnostic's adapter (state features as z)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs.demos import demo_state_features
 from experiments import common
+from experiments.diagnostics.state import state_observation
 from fish_jax import ddpg
 from fish_jax.train import ConfigError, Demos, TrainConfig, make_train
 
 
-def test_demo_state_features_follow_the_expert(peg_env, peg_demos):
-    f = demo_state_features(peg_env, peg_demos)
+def test_state_adapter_gives_the_demos_state_features_that_follow_the_expert(peg_env, peg_demos):
+    fns, demos = state_observation(peg_env, peg_demos)
+    f = np.asarray(demos.pixels)
     n, t1 = peg_demos.actions.shape[0], peg_demos.actions.shape[1] + 1
     assert f.shape == (n, t1, 8)
+    np.testing.assert_array_equal(demos.actions, peg_demos.actions)
+    first = fns.obs(fns.reset(jax.random.PRNGKey(0), jnp.asarray(peg_demos.placements[0])))
+    np.testing.assert_allclose(first, f[0, 0], atol=1e-6)  # the env's obs are the same features
     np.testing.assert_allclose(f[:, :, 3:5], 10 * peg_demos.placements[:, None].repeat(t1, 1), atol=1e-6)
     assert np.all(np.abs(f[:, -1, 5:7]) < 10 * 0.01)  # the expert ends over the cup's axis
     np.testing.assert_allclose(f[:, :, 7], np.arange(t1)[None].repeat(n, 0) / (t1 - 1), atol=1e-6)
@@ -23,30 +27,28 @@ def test_config_errors(peg_env):
     fns = common.env_fns(peg_env)._replace(obs=peg_env.state_features)
     demos = Demos(pixels=jnp.zeros((3, 21, 8)), actions=jnp.zeros((3, 20, 3)))
     with pytest.raises(ConfigError, match="vinn or openloop"):
-        make_train(fns, demos, TrainConfig(observation="state", base="bc"))
-    with pytest.raises(ConfigError, match="valid: pixels, state"):
-        make_train(fns, demos, TrainConfig(observation="depth"))
+        make_train(fns, demos, TrainConfig(encoder="identity", base="bc"))
     with pytest.raises(ConfigError, match="valid: vinn, openloop, bc"):
-        make_train(fns, demos, TrainConfig(observation="state", base="replay"))
+        make_train(fns, demos, TrainConfig(encoder="identity", base="replay"))
     with pytest.raises(ConfigError, match="valid: cosine, euclidean"):
-        make_train(fns, demos, TrainConfig(observation="state", ot_cost="l2"))
+        make_train(fns, demos, TrainConfig(encoder="identity", ot_cost="l2"))
     with pytest.raises(ConfigError, match=r"ot_dims must be .* \[0, 8\)"):
-        make_train(fns, demos, TrainConfig(observation="state", ot_dims=(2, 8)))
+        make_train(fns, demos, TrainConfig(encoder="identity", ot_dims=(2, 8)))
     with pytest.raises(ConfigError, match="valid: z, relational"):
-        make_train(fns, demos, TrainConfig(observation="state", ot_features="edges"))
+        make_train(fns, demos, TrainConfig(encoder="identity", ot_features="edges"))
     with pytest.raises(ConfigError, match="needs the keypoint encoder"):
-        make_train(fns, demos, TrainConfig(observation="state", ot_features="relational"))
+        make_train(fns, demos, TrainConfig(encoder="identity", ot_features="relational"))
     with pytest.raises(ConfigError, match="valid: z, relational"):
-        make_train(fns, demos, TrainConfig(observation="state", agent_features="pixels"))
+        make_train(fns, demos, TrainConfig(encoder="identity", agent_features="pixels"))
     with pytest.raises(ConfigError, match="needs the keypoint encoder"):
-        make_train(fns, demos, TrainConfig(observation="state", agent_features="relational"))
+        make_train(fns, demos, TrainConfig(encoder="identity", agent_features="relational"))
 
 
 def test_action_tiles_keep_the_papers_ratio_to_the_feature_width(peg_env):
     """a_b is tiled 100x (actor) / 50x (critic) against 512-d features; 8-d features get 2x / 1x."""
     fns = common.env_fns(peg_env)._replace(obs=peg_env.state_features)
     demos = Demos(pixels=jnp.zeros((3, 21, 8)), actions=jnp.zeros((3, 20, 3)))
-    cfg = TrainConfig(observation="state", frames=40, parallel_envs=2, ddpg=ddpg.DDPGConfig(hidden=8, batch_size=4))
+    cfg = TrainConfig(encoder="identity", frames=40, parallel_envs=2, ddpg=ddpg.DDPGConfig(hidden=8, batch_size=4))
     carry, _ = make_train(fns, demos, cfg).init(jax.random.PRNGKey(0), {})
     first = lambda p: jax.tree.leaves(p["params"]["Dense_0"])[-1].shape[0]  # kernel [inputs, hidden]
     assert first(carry.agent.actor) == 8 + 2 * 3
@@ -67,42 +69,6 @@ def test_keypoint_encoder_sets_the_feature_width(peg_env, peg_demos):
     assert first(carry.agent.actor) == 64 + 12 * 3  # tiles 100 x 64/512 -> 12
     with pytest.raises(ConfigError, match="valid: dense, keypoints"):
         make_train(fns, common.as_train_demos(peg_demos), TrainConfig(encoder="pooled"))
-
-
-def test_privileged_parts_config_errors(peg_env, peg_demos):
-    fns, demos = common.env_fns(peg_env), common.as_train_demos(peg_demos)
-    with pytest.raises(ConfigError, match="valid: agent, base"):
-        make_train(fns, demos, TrainConfig(privileged=("critic",)))
-    with pytest.raises(ConfigError, match="distinct parts"):
-        make_train(fns, demos, TrainConfig(privileged=("agent", "agent")))
-    with pytest.raises(ConfigError, match="privileged throughout"):
-        make_train(fns._replace(obs=peg_env.state_features), Demos(jnp.zeros((3, 21, 8)), jnp.zeros((3, 20, 3))),
-                   TrainConfig(observation="state", privileged=("agent",)))
-    with pytest.raises(ConfigError, match="state_features"):
-        make_train(fns._replace(state_features=None), demos, TrainConfig(privileged=("agent",)))
-    with pytest.raises(ConfigError, match="Demos.state"):
-        make_train(fns, demos, TrainConfig(privileged=("base",)))
-    with pytest.raises(ConfigError, match="VINN base"):
-        make_train(fns, demos._replace(state=jnp.zeros((3, 21, 8))), TrainConfig(base="openloop", privileged=("base",)))
-
-
-def test_privileged_agent_sees_the_state_features(peg_env, peg_demos):
-    """With privileged=("agent",) on pixels the actor, critic and replay are sized to the 8 state
-    features (tiles 2 / 1 as in the state diagnostic) while VINN's keys stay the encoder's."""
-    fns = common.env_fns(peg_env)
-    demos = common.as_train_demos(peg_demos)
-    cfg = TrainConfig(encoder="keypoints", frames=40, parallel_envs=2, bc_steps=1, bc_batch=2,
-                      privileged=("agent",), ddpg=ddpg.DDPGConfig(hidden=8, batch_size=4))
-    program = make_train(fns, demos, cfg)
-    bc = jax.eval_shape(program.pretrain, jax.random.PRNGKey(0))[0]
-    carry, ctx = jax.eval_shape(program.init, jax.random.PRNGKey(0), bc)
-    first = lambda p: jax.tree.leaves(p["params"]["Dense_0"])[-1].shape[0]
-    assert first(carry.agent.actor) == 8 + 2 * 3
-    assert carry.replay.feats.shape[-1] == 8
-    assert ctx["keys"].shape[-1] == 64
-    carry, ctx = jax.eval_shape(make_train(fns, demos._replace(state=jnp.zeros((3, 21, 8))), cfg.replace(
-        privileged=("base",))).init, jax.random.PRNGKey(0), bc)
-    assert ctx["keys"].shape[-1] == 8 and carry.replay.feats.shape[-1] == 64
 
 
 def test_demo_deviation_is_zero_on_the_demos_own_frames_and_broadcasts():
@@ -143,7 +109,7 @@ def test_interleaved_schedule_traces_with_the_rounds_metrics(peg_env):
     demos = Demos(pixels=jnp.zeros((3, 21, 8)), actions=jnp.zeros((3, 20, 3)))
     shapes = {}
     for schedule in ("rounds", "interleaved"):
-        cfg = TrainConfig(observation="state", frames=60, parallel_envs=1, seed_frames=20, schedule=schedule,
+        cfg = TrainConfig(encoder="identity", frames=60, parallel_envs=1, seed_frames=20, schedule=schedule,
                           ddpg=ddpg.DDPGConfig(hidden=8, batch_size=4))
         program = make_train(fns, demos, cfg)
         carry, ctx = jax.eval_shape(program.init, jax.random.PRNGKey(0), {})

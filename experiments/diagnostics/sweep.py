@@ -52,8 +52,7 @@ def main(argv=None):
     p.add_argument("--frames", type=int, default=2000)
     p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
                    help="state: privileged features in place of the encoder (no phase 1), to tell "
-                        "an RL-loop limit from a perception limit")
-    p.add_argument("--privileged", default="", help="comma list: agent, base (see experiments.run --help)")
+                        "an RL-loop limit from a perception limit (experiments.diagnostics.state)")
     p.add_argument("--image-size", type=int, default=84, help="pixels per side")
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
     p.add_argument("overrides", nargs="*", help="field=value or ddpg.field=value")
@@ -63,23 +62,23 @@ def main(argv=None):
     seeds = [int(s) for s in args.seeds.split(",") if s]
     ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}
     top_over = {k: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if not k.startswith("ddpg.")}
-    recipe = pipeline.bc_recipe(env.name, *(top_over.pop(k, None) for k in ("bc_steps", "bc_pad", "encoder",
-                                                                             "bc_aux_weight")))
-    recipe.update(pipeline.ot_recipe(env.name, recipe["encoder"], args.observation,
+    encoder = top_over.pop("encoder", None)
+    encoder = "identity" if args.observation == "state" else encoder
+    recipe = pipeline.bc_recipe(env.name, top_over.pop("bc_steps", None), top_over.pop("bc_pad", None), encoder,
+                                top_over.pop("bc_aux_weight", None))
+    recipe.update(pipeline.ot_recipe(env.name, recipe["encoder"],
                                      *(top_over.pop(k, None) for k in ("ot_features", "ot_cost", "ot_dims"))))
-    recipe.update(pipeline.agent_recipe(env.name, recipe["encoder"], args.observation,
+    recipe.update(pipeline.agent_recipe(env.name, recipe["encoder"],
                                         *(top_over.pop(k, None) for k in ("agent_features", "base")),
                                         task_base=env.task.base_policy))
-    cfg = TrainConfig(method="fish", reward=args.reward, frames=args.frames,
-                      observation=args.observation, privileged=tuple(x for x in args.privileged.split(",") if x),
-                      **recipe,
+    cfg = TrainConfig(method="fish", reward=args.reward, frames=args.frames, **recipe,
                       ddpg=pipeline.ddpg_defaults(env.name).replace(**ddpg_over)).replace(**top_over)
     fns, train_demos = common.train_inputs(env, demos, cfg)
     fns = fns._replace(eval_placements=validation_placements(env))
     program = make_train(fns, train_demos, cfg)
     cfg = cfg.for_env(fns)
     keys, k_bc, k_rl = common.seed_keys(seeds)
-    if args.observation == "state":  # no phase 1: the same (empty) params for every seed
+    if cfg.encoder == "identity":  # no phase 1: the same (empty) params for every seed
         bc_params, init = {}, jax.vmap(program.init, in_axes=(0, None))
     else:
         bc_params = pipeline.phase1(program, cfg, env, demos, seeds, k_bc, common.DEFAULT_CACHE)
@@ -109,7 +108,6 @@ def main(argv=None):
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
                                 "agent": cfg.agent_features, "base": cfg.base,
                                 **({"image_size": env.image_size} if env.image_size != 84 else {}),
-                                "privileged": list(cfg.privileged),
                                 "final": final.tolist(), "last3": float(last3),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")
 
