@@ -1,12 +1,28 @@
 """MJX scenes, the pure-JAX renderer, scripted experts and demonstrations."""
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import io
+import sys
+
+
+def _import_mjx_quietly():
+    """Import mujoco.mjx without the lines its optional GPU backend (Warp) prints when it is
+    absent ("Failed to import warp: ..."); anything else it prints passes through."""
+    captured = io.StringIO()
+    with contextlib.redirect_stdout(captured):
+        from mujoco import mjx  # noqa: F401
+    for line in captured.getvalue().splitlines():
+        if not line.startswith(("Failed to import warp:", "Failed to import mujoco_warp:")):
+            print(line, file=sys.stdout)
+
+
+_import_mjx_quietly()
 
 from envs.core import Env, State, Task, validate_placements
-from envs.peg_in_cup import PegInCup, PegInCupOneDemo
+from envs.tasks import REGISTRY as _TASKS
 
-_TASKS = {"peg_in_cup": PegInCup, "peg_in_cup_one_demo": PegInCupOneDemo}
 TASKS = tuple(_TASKS)
 
 _ENV_KEYS = {"image_size", "frame_stack", "solver_iterations", "ls_iterations", "render", "shadows", "views", "full_width_views"}

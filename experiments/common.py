@@ -27,52 +27,16 @@ def env_fns(env: Env) -> EnvFns:
     return EnvFns(reset=env.reset, step=env.step, obs=lambda s: s.obs, success=lambda s: s.success,
                   dense_reward=env.dense_reward, sample_placements=env.sample_placements,
                   eval_placements=env.eval_placements, episode_length=env.episode_length,
-                  action_size=env.action_size, guide_mask=env.guide_mask, state_features=env.state_features)
-
-
-def add_view_arguments(parser, keypoints_per_view: bool = False) -> None:
-    """The CLIs' camera-view flags: --views and --full-width-views (read by `view_overrides`),
-    and --keypoints-per-view if asked (TrainConfig.keypoints_per_view)."""
-    parser.add_argument("--views", default=None,
-                        help="comma list of the scene's cameras drawn side by side in each observation "
-                             "(e.g. front,side for peg-in-cup; default: the task's one camera)")
-    parser.add_argument("--full-width-views", action="store_true",
-                        help="with several --views, each at the full image width (else its columns averaged in groups)")
-    if keypoints_per_view:
-        parser.add_argument("--keypoints-per-view", action="store_true",
-                            help="with several --views and the keypoint encoder: the conv stack on each view alone, "
-                                 "one keypoint per channel and view")
-
-
-def view_overrides(views: str | None, full_width: bool = False) -> dict:
-    """`envs.make` overrides for a CLI's `--views` comma list (e.g. "front,side"); {} if not given."""
-    if not views:
-        return {}
-    return {"views": tuple(v for v in views.split(",") if v), "full_width_views": full_width}
+                  action_size=env.action_size, guide_mask=env.guide_mask)
 
 
 def train_inputs(env: Env, demos, cfg) -> tuple[EnvFns, Demos]:
-    """The EnvFns and Demos `make_train` needs for `cfg`: pixels, the state diagnostic's
-    privileged twin, or pixels plus the demos' state features for a privileged base."""
-    if cfg.observation == "state":
+    """The EnvFns and Demos `make_train` needs for `cfg`: the env's and the demos' pixels, or
+    with the identity encoder the state diagnostic's adapter (experiments.diagnostics.state)."""
+    if cfg.encoder == "identity":
+        from experiments.diagnostics.state import state_observation
         return state_observation(env, demos)
-    train_demos = as_train_demos(demos)
-    if "base" in cfg.privileged:
-        from envs.demos import demo_state_features
-        train_demos = train_demos._replace(state=jnp.asarray(demo_state_features(env, demos)))
-    return env_fns(env), train_demos
-
-
-def state_observation(env: Env, demos) -> tuple[EnvFns, Demos]:
-    """EnvFns and Demos for the perception-free diagnostic (`TrainConfig(observation="state")`):
-    a non-rendering twin of `env` whose obs are the privileged state features, and the
-    demos' state features (replayed) in place of their pixels."""
-    from envs.demos import demo_state_features
-    blind = Env(env.task, image_size=env.image_size, frame_stack=env.frame_stack,
-                solver_iterations=env.mj_model.opt.iterations, ls_iterations=env.mj_model.opt.ls_iterations,
-                render=False)
-    fns = env_fns(blind)._replace(obs=blind.state_features)
-    return fns, Demos(pixels=jnp.asarray(demo_state_features(env, demos)), actions=jnp.asarray(demos.actions))
+    return env_fns(env), as_train_demos(demos)
 
 
 def demos_cache_path(env: Env, cache_dir: str = DEFAULT_CACHE) -> str:

@@ -17,86 +17,17 @@ import numpy as np
 
 from experiments import common, plots
 from experiments.reward_check import make_reward_check, plot as plot_reward_check, summarize
-from fish_jax.ddpg import DDPGConfig
+from experiments.diagnostics.state import state_overrides
+from fish_jax.recipes import make_config
 from fish_jax.train import TrainConfig, make_train
-
-# Phase-1 recipe per task (defaults: 1000 steps, pad 4 and the dense head, the paper's);
-# see ARCHITECTURE.md, "BC recipe", "Encoder head" and "What the OT reward must see".
-BC_STEPS = {}  # steps per task (peg-in-cup: 1500 until 2026-12-17; docs/bc-steps.md)
-BC_ENCODER = {"peg_in_cup": "keypoints"}  # encoder head per task
-BC_PAD = {("peg_in_cup", "dense"): 20}  # random-shift pad per (task, encoder head)
-BC_AUX = {"peg_in_cup": 1.0}  # weight of the remaining-motion target per task
-BC_PLAY = {}  # play episodes before BC per task (fish_jax.play; taken from the online budget)
-# OT reward per (task, encoder head) with pixels (defaults: z and the cosine cost, the paper's).
-OT_RECIPE = {("peg_in_cup", "keypoints"): dict(ot_features="relational", ot_cost="euclidean")}
-# What the actor and critic see per (task, encoder head) with pixels (default: z, the paper's).
-AGENT_FEATURES = {("peg_in_cup", "keypoints"): "deviation"}
-# FISH's base per (task, encoder head) with pixels (default: the task's own, Task.base_policy,
-# the paper's: VINN on the xArm-like tasks); ARCHITECTURE.md, "Open-loop base and deviation view".
-FISH_BASE = {("peg_in_cup", "keypoints"): "openloop"}
-# Where the relational views read the placed object's keypoints per task (default: each frame).
-OBJECT_FRAME = {}
-
-
-def bc_recipe(task: str, steps=None, pad=None, encoder=None, aux=None, play=None, filters=None) -> dict:
-    """The phase-1 TrainConfig fields for `task`; each argument given overrides the recipe."""
-    encoder = encoder or BC_ENCODER.get(task, "dense")
-    return dict(bc_steps=steps or BC_STEPS.get(task, 1000), encoder=encoder,
-                encoder_filters=filters or TrainConfig.encoder_filters,
-                bc_pad=BC_PAD.get((task, encoder), 4) if pad is None else pad,
-                bc_aux_weight=float(BC_AUX.get(task, 0.0) if aux is None else aux),
-                play_episodes=int(BC_PLAY.get(task, 0) if play is None else play))
-
-
-def ot_recipe(task: str, encoder: str, observation: str = "pixels", features=None, cost=None,
-              dims=None) -> dict:
-    """The OT-reward TrainConfig fields for `task` and encoder head; arguments given override.
-    `dims` (indices of z) select from z, so they make z the default features."""
-    recipe = OT_RECIPE.get((task, encoder), {}) if observation == "pixels" else {}
-    default_features = "z" if dims is not None else recipe.get("ot_features", "z")
-    return dict(ot_features=features or default_features, ot_dims=dims,
-                ot_cost=cost or recipe.get("ot_cost", "cosine"))
-
-
-def agent_recipe(task: str, encoder: str, observation: str = "pixels", features=None, object_frame=None,
-                 base=None, task_base: str = TrainConfig.base) -> dict:
-    """Phase 2's recipe for `task`: FISH's base policy (TrainConfig.base: the recipe's, else
-    `task_base`, the task's own), the actor's and critic's input (agent_features) and where
-    the relational views read the object (object_frame); arguments given override."""
-    pixels = observation == "pixels"
-    default = AGENT_FEATURES.get((task, encoder), "z") if pixels else "z"
-    return dict(base=base or (FISH_BASE.get((task, encoder)) if pixels else None) or task_base,
-                agent_features=features or default, object_frame=object_frame or OBJECT_FRAME.get(task, "each"))
-
-
-DDPG_DEFAULTS = DDPGConfig(critic_warmup=100, actor_delay=2)
-# Persistent (AR(1)) exploration noise of the base policy's error scale; the paper's is
-# i.i.d. with std 0.1 (DDPGConfig's defaults).  See ARCHITECTURE.md, "Phase-2 exploration".
-DDPG_EXPLORATION = {"peg_in_cup": dict(noise_corr=0.9, std=0.3, std_clip=0.6)}
-
-
-# Actor and critic hidden width per task (the authors' 1024 learns slower from ~100
-# episodes; ARCHITECTURE.md, "Agent input and width").
-DDPG_HIDDEN = {"peg_in_cup": 256}
-
-
-def ddpg_defaults(task: str) -> DDPGConfig:
-    """The CLI's DDPG recipe for `task`: the stabilisers, the task's width and exploration noise."""
-    return DDPG_DEFAULTS.replace(hidden=DDPG_HIDDEN.get(task, DDPG_DEFAULTS.hidden),
-                                 **DDPG_EXPLORATION.get(task, {}))
-
 
 # Compiled programs kept for the life of the process, keyed by everything that shapes
 # them: a later run in the same process (a resume, a notebook, the test suite) skips
 # compilation.  JAX's persistent cache cannot do this: lowering the same program twice
 # in one process can give equivalent modules that differ in text (helper functions
 # numbered or outlined differently), so their cache keys differ.  Code edited inside a
-# running process (a notebook's reload) needs `clear_compiled()`.
+# running process (a notebook's reload) needs `_COMPILED.clear()`.
 _COMPILED: dict = {}
-
-
-def clear_compiled() -> None:
-    _COMPILED.clear()
 
 
 def program_key(record: dict, env, demos) -> str:
@@ -234,29 +165,34 @@ def map_on_threads(fn, items, workers: int, interrupt_note: str | None = None) -
 
 
 def build_config(args, env) -> TrainConfig:
-    name = "peg_in_cup" if env.name == "peg_in_cup_one_demo" else env.name  # the same recipe
-    method = "fish" if args.method == "reward-check" else args.method
-    bc = bc_recipe(name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux, args.play_episodes,
-                   args.encoder_filters)
-    ot = ot_recipe(name, bc["encoder"], args.observation, args.ot_features, args.ot_cost, args.ot_dims)
-    agent = agent_recipe(name, bc["encoder"], args.observation, args.agent_features, args.object_frame,
-                         args.base, env.task.base_policy)
-    return TrainConfig(method=method, reward=args.reward,
-                       frames=args.frames, **bc, **ot, **agent,
-                       parallel_envs=args.parallel_envs, eval_every=args.eval_every, bc_batch=args.bc_batch,
-                       seed_frames=args.seed_frames, schedule=args.schedule, observation=args.observation,
-                       privileged=args.privileged, views=len(env.views),
-                       keypoints_per_view=args.keypoints_per_view,
-                       ddpg=ddpg_defaults(name).replace(batch_size=args.ddpg_batch,
-                                                            **({"hidden": args.ddpg_hidden} if args.ddpg_hidden else {})))
+    """A run's complete config: the recipe (`args.recipe`) for the task's facts, with the
+    named flags and then `--set`'s FIELD=VALUE strings applied (`args.overrides`)."""
+    overrides = list(args.overrides)
+    if args.observation == "state":  # the perception-free diagnostic (experiments.diagnostics.state)
+        overrides = state_overrides(env) + overrides
+    given = {o.split("=", 1)[0] for o in overrides}
+    if "ot_dims" in given and "ot_features" not in given:  # dims select from z
+        overrides = ["ot_features=z"] + overrides
+    cfg = make_config(args.recipe, common.task_facts(env), overrides)
+    return cfg.replace(method="fish" if args.method == "reward-check" else args.method)
+
+
+# TrainConfig fields removed from the code, each at the value that ran what remains: in
+# an old run's record they count as equal at that value (a resume of the same config).
+RETIRED_FIELDS = {"play_episodes": 0, "bc_motion_weight": 1.0, "bc_play_batch": 8, "object_frame": "each",
+                  "views": 1, "keypoints_per_view": False, "encoder_filters": 32, "observation": "pixels",
+                  "privileged": []}
 
 
 def config_differences(old: dict, record: dict) -> set:
     """Keys whose values differ between a run's saved config record and this run's.  A
     TrainConfig field missing from the old record (added to the code after that run) counts
-    as equal when this run leaves it at its default, which keeps the old behaviour."""
+    as equal when this run leaves it at its default, which keeps the old behaviour; one
+    removed since (RETIRED_FIELDS) counts as equal at the value that ran what remains."""
+    old = {k: v for k, v in old.items() if k in record or RETIRED_FIELDS.get(k, object()) != v}
     defaults = json.loads(json.dumps({f.name: f.default for f in dataclasses.fields(TrainConfig)
                                       if f.name != "ddpg" and f.default is not dataclasses.MISSING}, default=float))
+    defaults["recipe"] = "fish"  # runs recorded before recipes had names ran the fish recipe
     return {k for k in set(old) | set(record)
             if (old[k] if k in old else defaults.get(k, object())) != record.get(k)}
 
@@ -264,8 +200,8 @@ def config_differences(old: dict, record: dict) -> set:
 def config_record(args, cfg: TrainConfig, demos) -> dict:
     rec = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "ddpg"}
     rec["ddpg"] = dataclasses.asdict(cfg.ddpg)
-    rec.update(task=args.task, method=args.method, seeds=args.seed_list, demos=common.demos_digest(demos),
-               rounds=cfg.rounds)
+    rec.update(task=args.task, method=args.method, recipe=args.recipe, seeds=args.seed_list,
+               demos=common.demos_digest(demos), rounds=cfg.rounds)
     return json.loads(json.dumps(rec, default=float))
 
 
@@ -277,10 +213,7 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
     """BC params per seed, from the cache where present (keyed by task, seed, recipe, demos)."""
     digest = common.demos_digest(demos)
     variant = "" if cfg.encoder == "dense" else f"_{cfg.encoder}"  # the paper's recipe keeps the old names
-    variant += f"_f{cfg.encoder_filters}" if cfg.encoder_filters != TrainConfig.encoder_filters else ""
     variant += f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else ""
-    variant += f"_play{cfg.play_episodes}w{cfg.bc_motion_weight:g}b{cfg.bc_play_batch}" if cfg.play_episodes else ""
-    variant += "_pv" if cfg.keypoints_per_view else ""
     paths = [os.path.join(cache_dir, env.name,
                           f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_pad{cfg.bc_pad}{variant}_{digest}")
              for s in seeds]
@@ -337,7 +270,7 @@ def run_experiment(args, env, demos, eval_placements):
     t_start = time.time()
     timing = {}
     cfg = build_config(args, env)
-    state_obs = cfg.observation == "state"  # the perception-free diagnostic: no BC, no encoder
+    state_obs = cfg.encoder == "identity"  # the perception-free diagnostic: no BC, no encoder
     fns, train_demos = common.train_inputs(env, demos, cfg)
     program = make_train(fns, train_demos, cfg)
     cfg = cfg.for_env(fns)
@@ -434,8 +367,8 @@ def run_experiment(args, env, demos, eval_placements):
         common.save_tree(latest, carry, {**meta, "round": json.dumps(done_rounds)})
         h = history[-1]
         ev = np.nanmean(h["eval_success"]) if not np.all(np.isnan(h["eval_success"])) else float("nan")
-        _progress(f"frames {int(h['frames'][0])}/{cfg.play_frames + cfg.rounds * cfg.episode_frames}  "
-                  f"{args.reward} return {np.mean(h['episode_return']):.3f}  offset {np.mean(h['mean_abs_offset']):.3f}  "
+        _progress(f"frames {int(h['frames'][0])}/{cfg.rounds * cfg.episode_frames}  "
+                  f"{cfg.reward} return {np.mean(h['episode_return']):.3f}  offset {np.mean(h['mean_abs_offset']):.3f}  "
                   f"eval success {ev:.2f}  [{time.time() - t0:.0f} s]")
     timing["online"] = time.time() - t0 - compile_time
     timing["online_compile"] = compile_time
@@ -451,7 +384,7 @@ def run_experiment(args, env, demos, eval_placements):
     timing["total"] = time.time() - t_start
     per_seed = ev["success"].mean(1)
     mean, lo, hi = common.bootstrap_ci(per_seed)
-    results = {"task": args.task, "method": args.method, "reward": args.reward, "seeds": seeds,
+    results = {"task": args.task, "method": args.method, "recipe": args.recipe, "reward": cfg.reward, "seeds": seeds,
                "eval_placements": "fixed" if eval_placements is None else os.path.abspath(args.eval_placements),
                "n_placements": int(len(placements)),
                "success_per_seed": per_seed.tolist(), "success_mean": mean, "success_ci95": [lo, hi],

@@ -13,84 +13,105 @@ import sys
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-METHODS = ("fish", "openloop", "vinn", "bc", "reward-check")
+METHODS = {"fish": "FISH: base policy + residual learned online with OT rewards (the default)",
+           "openloop": "base only: replay the demo whose first frame is nearest in encoder space",
+           "vinn": "base only: kNN with locally weighted regression on the BC encoder's features",
+           "bc": "base only: the BC policy of phase 1",
+           "reward-check": "does the OT reward rank successful rollouts above failed ones? (no training)"}
+
+# Named flags that set one config field each (shortcuts for --set FIELD=VALUE).
+SHORTCUTS = {"frames": "frames", "parallel_envs": "parallel_envs", "eval_every": "eval_every", "base": "base",
+             "reward": "reward", "ot_cost": "ot_cost", "ot_features": "ot_features", "ot_dims": "ot_dims",
+             "agent_features": "agent_features", "encoder": "encoder", "bc_steps": "bc_steps",
+             "bc_batch": "bc_batch", "bc_pad": "bc_pad", "bc_aux": "bc_aux_weight", "seed_frames": "seed_frames",
+             "schedule": "schedule", "ddpg_hidden": "ddpg.hidden", "ddpg_batch": "ddpg.batch_size"}
+
+
+def _default(cfg, field):
+    value = cfg
+    for part in field.split("."):
+        value = getattr(value, part)
+    return value
 
 
 def parse_args(argv=None):
     import envs
-    from experiments import common
     from fish_jax.encoder import HEADS
     from fish_jax.ot import COSTS
-    from fish_jax.train import AGENT_FEATURES, BASES, OBJECT_FRAMES, OT_FEATURES, PRIVILEGED
+    from fish_jax.recipes import RECIPES, TaskFacts, make_config
+    from fish_jax.train import AGENT_FEATURES, BASES, OT_FEATURES
+    fish = make_config("fish", TaskFacts())
     p = argparse.ArgumentParser(prog="python -m experiments.run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", default="peg_in_cup", help=f"one of: {', '.join(envs.TASKS)}")
-    p.add_argument("--method", default="fish", help=f"one of: {', '.join(METHODS)}")
-    p.add_argument("--seeds", default="5", help="a count (5 -> seeds 0..4) or a comma list (0,3,7)")
-    p.add_argument("--frames", type=int, default=2000, help="online frames per seed (FISH)")
-    p.add_argument("--parallel-envs", type=int, default=10, help="episodes rolled out in parallel per round")
-    p.add_argument("--eval-every", type=int, default=1, help="evaluate every N rounds")
-    p.add_argument("--eval-placements", default=None, help=".npy [N, P] placements for the final evaluation")
-    p.add_argument("--demos", default=None, help=".npz demos (default: the scripted expert's, cached)")
-    p.add_argument("--base", default=None, choices=BASES,
-                   help="FISH's base policy (default: per task and encoder: open-loop on peg-in-cup with the "
-                        "keypoint encoder, else the task's own, the paper's VINN for the xArm-like tasks)")
-    p.add_argument("--reward", default="ot", choices=("ot", "oracle"), help="OT reward or privileged dense reward")
-    p.add_argument("--ot-cost", default=None, choices=COSTS,
-                   help="OT reward's cost between frame features: the paper's cosine or Euclidean "
-                        "(default: per task and encoder)")
-    p.add_argument("--ot-features", default=None, choices=OT_FEATURES,
-                   help="what the OT reward compares: z, or (keypoint encoder) the robot keypoints "
-                        "relative to the placed object's, roles read off the demos (default: per task and encoder)")
-    p.add_argument("--ot-dims", default=None,
-                   help="comma list of z's indices the OT reward compares (e.g. peg-in-cup's relative "
-                        "state features with --observation state: 2,5,6,7)")
-    p.add_argument("--agent-features", default=None, choices=AGENT_FEATURES,
-                   help="what the actor and critic see: z (the paper's), or (keypoint encoder) relational: the "
-                        "robot keypoints' offsets from the placed object's, or deviation: those beside their "
-                        "deviation from the chosen demo's at the same step (default: per task and encoder)")
-    p.add_argument("--object-frame", default=None, choices=OBJECT_FRAMES,
-                   help="where the relational views read the placed object's keypoints: each frame, or "
-                        "the episode's first, with the robot at home (default: per task)")
-    common.add_view_arguments(p, keypoints_per_view=True)
-    p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
-                   help="state: the env's privileged state features in place of the BC encoder "
-                        "(a perception-free diagnostic: no phase 1, no reward check, nothing rendered)")
-    p.add_argument("--privileged", default="",
-                   help="comma list of parts that see the env's privileged state features instead of pixel "
-                        "features, a diagnostic: agent (actor and critic), base (VINN); phase 1 and the "
-                        "OT reward stay on pixels")
-    p.add_argument("--bc-steps", type=int, default=None, help="BC pretraining steps (default: per task)")
-    p.add_argument("--bc-batch", type=int, default=32, help="BC batch size")
-    p.add_argument("--bc-pad", type=int, default=None, help="BC random-shift pad in pixels (default: per task)")
-    p.add_argument("--encoder", default=None, choices=HEADS,
-                   help="encoder head: the paper's dense layer or a spatial-softmax keypoint layer (default: per task)")
-    p.add_argument("--encoder-filters", type=int, default=None,
-                   help="conv filters per encoder layer (default: 32, the paper's)")
-    p.add_argument("--bc-aux", type=float, default=None,
-                   help="weight of BC's remaining-motion target, 0 = the paper's BC (default: per task)")
-    p.add_argument("--play-episodes", type=int, default=None,
-                   help="play episodes before BC whose frames, labelled with the robot's own motion, also "
-                        "train the encoder; taken from --frames (default: per task)")
-    p.add_argument("--seed-frames", type=int, default=260, help="online frames before the first update")
-    p.add_argument("--schedule", default="rounds", choices=("rounds", "interleaved"),
-                   help="updates after each round of P episodes, or during them (with --parallel-envs 1: "
-                        "an update every 2 steps inside the episode, the authors' schedule)")
-    p.add_argument("--ddpg-hidden", type=int, default=None,
-                   help="actor/critic hidden width (default: per task; the authors' is 1024)")
-    p.add_argument("--ddpg-batch", type=int, default=256, help="DDPG batch size")
-    p.add_argument("--chunk", type=int, default=2, help="rounds per compiled chunk (progress + checkpoint)")
-    p.add_argument("--out", default=None, help="output directory (default runs/<task>-<method>)")
-    p.add_argument("--cache-dir", default=None, help="phase-1 cache (default ./cache)")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
-    p.add_argument("--overwrite", action="store_true", help="delete an existing --out first")
-    p.add_argument("--skip-reward-check", action="store_true", help="skip the OT reward check (quick runs, tests)")
-    p.add_argument("--no-media", action="store_true", help="skip plots and GIFs")
+    run = p.add_argument_group("the run")
+    run.add_argument("--task", default="peg_in_cup", help=f"one of: {', '.join(envs.TASKS)} (default: %(default)s)")
+    run.add_argument("--method", default="fish", help=f"one of: {', '.join(METHODS)} (default: %(default)s)")
+    run.add_argument("--recipe", default="fish", help=f"one of: {', '.join(RECIPES)} (default: %(default)s)")
+    run.add_argument("--seeds", default="5", help="a count (5 -> seeds 0..4) or a comma list (0,3,7) (default: %(default)s)")
+    run.add_argument("--eval-placements", default=None, help=".npy [N, P] placements for the final evaluation "
+                                                               "(default: the task's fixed set)")
+    run.add_argument("--demos", default=None, help=".npz demos (default: the scripted expert's, cached)")
+    run.add_argument("--list", action="store_true", help="print the tasks, methods and recipes, and exit")
+
+    def shortcut(group, flag, help, **kw):
+        field = SHORTCUTS[flag.lstrip("-").replace("-", "_")]
+        group.add_argument(flag, default=None, help=f"{help} (--set {field}; fish recipe: {_default(fish, field)})", **kw)
+
+    rec = p.add_argument_group("FISH's recipe (each flag sets one field of the recipe's config)")
+    rec.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
+                     help="set any config field, dotted for DDPG's (e.g. ddpg.std=0.1); repeatable")
+    shortcut(rec, "--frames", "online frames per seed", type=int)
+    shortcut(rec, "--parallel-envs", "episodes rolled out in parallel per round", type=int)
+    shortcut(rec, "--encoder", "encoder head: the paper's dense layer or spatial-softmax keypoints", choices=HEADS)
+    shortcut(rec, "--bc-steps", "BC pretraining steps", type=int)
+    shortcut(rec, "--bc-batch", "BC batch size", type=int)
+    shortcut(rec, "--bc-pad", "BC random-shift pad in pixels", type=int)
+    shortcut(rec, "--bc-aux", "weight of BC's remaining-motion target, 0 = the paper's BC", type=float)
+    shortcut(rec, "--ot-features", "what the OT reward compares: z, or relational keypoint features",
+             choices=OT_FEATURES)
+    shortcut(rec, "--ot-cost", "OT reward's cost between frame features", choices=COSTS)
+    shortcut(rec, "--ot-dims", "comma list of z's indices the OT reward compares (None: all)")
+    shortcut(rec, "--agent-features", "what the actor and critic see: z, relational, or deviation "
+                                      "(relational beside its deviation from the replayed demo's)",
+             choices=AGENT_FEATURES)
+    shortcut(rec, "--seed-frames", "online frames before the first update", type=int)
+    shortcut(rec, "--ddpg-hidden", "actor/critic hidden width (the authors': 1024)", type=int)
+    shortcut(rec, "--ddpg-batch", "DDPG batch size", type=int)
+
+    abl = p.add_argument_group("the paper's ablations",
+                               "base-action conditioning off: --set ddpg.use_base_action=false; the encoder "
+                               "is frozen online (the paper's fixed encoder) in every recipe")
+    shortcut(abl, "--base", "FISH's base policy (base choice; the paper's recipe takes the task's own)", choices=BASES)
+    shortcut(abl, "--schedule", "updates after each round of P episodes, or during them (with --parallel-envs 1: "
+                                "an update every 2 steps inside the episode, the authors' schedule)",
+             choices=("rounds", "interleaved"))
+
+    diag = p.add_argument_group("diagnostics")
+    shortcut(diag, "--reward", "OT reward, or the env's privileged dense reward", choices=("ot", "oracle"))
+    diag.add_argument("--observation", default="pixels", choices=("pixels", "state"),
+                      help="state: the env's privileged state features in place of the BC encoder "
+                           "(no phase 1, no reward check, nothing rendered) (default: %(default)s)")
+    diag.add_argument("--skip-reward-check", action="store_true", help="skip the OT reward check (quick runs, tests)")
+
+    io = p.add_argument_group("output and resume")
+    io.add_argument("--out", default=None, help="output directory (default: runs/<task>-<method>)")
+    io.add_argument("--cache-dir", default=None, help="demos and phase-1 encoders (default: ./cache)")
+    io.add_argument("--resume", action="store_true", help="continue an interrupted run in --out")
+    io.add_argument("--overwrite", action="store_true", help="delete an existing --out first")
+    io.add_argument("--chunk", type=int, default=2, help="rounds per compiled chunk: progress and checkpoints "
+                                                         "(default: %(default)s)")
+    shortcut(io, "--eval-every", "evaluate every N rounds", type=int)
+    io.add_argument("--no-media", action="store_true", help="skip plots and GIFs")
     args = p.parse_args(argv)
+    if args.list:
+        print(listing())
+        sys.exit(0)
     if args.task not in envs.TASKS:
         p.error(f"unknown task {args.task!r}; valid tasks: {', '.join(envs.TASKS)}")
     if args.method not in METHODS:
         p.error(f"unknown method {args.method!r}; valid methods: {', '.join(METHODS)}")
+    if args.recipe not in RECIPES:
+        p.error(f"unknown recipe {args.recipe!r}; valid recipes: {', '.join(RECIPES)}")
     try:
         if "," in args.seeds or args.seeds.strip().startswith("["):
             args.seed_list = [int(s) for s in args.seeds.strip("[] ").split(",") if s.strip()]
@@ -103,31 +124,35 @@ def parse_args(argv=None):
                 "a single seed s is written 's,')")
     if args.method == "reward-check" and args.observation == "state":
         p.error("the reward check tests the BC encoder: it has no meaning with --observation state")
-    args.privileged = tuple(s.strip() for s in args.privileged.split(",") if s.strip())
-    if any(s not in PRIVILEGED for s in args.privileged) or len(set(args.privileged)) != len(args.privileged):
-        p.error(f"--privileged must be a comma list of distinct parts from: {', '.join(PRIVILEGED)}; "
-                f"got {','.join(args.privileged)!r}")
-    if args.privileged and args.observation == "state":
-        p.error("--privileged is a pixels diagnostic; --observation state is privileged throughout")
     if args.resume and args.overwrite:
         p.error("--resume and --overwrite exclude each other")
-    if args.bc_pad is not None and args.bc_pad < 0:
-        p.error("--bc-pad must be >= 0")
-    if args.ot_dims is not None:
-        try:
-            args.ot_dims = tuple(int(i) for i in args.ot_dims.split(",") if i.strip())
-        except ValueError:
-            p.error(f"--ot-dims must be a comma list of integers, got {args.ot_dims!r}")
-    if args.bc_aux is not None and args.bc_aux < 0:
-        p.error("--bc-aux must be >= 0")
-    if args.play_episodes is not None and args.play_episodes < 0:
-        p.error("--play-episodes must be >= 0")
-    for name in ("frames", "parallel_envs", "eval_every", "chunk", "bc_batch", "ddpg_hidden", "ddpg_batch",
-                 "encoder_filters"):
-        if getattr(args, name) is not None and getattr(args, name) < 1:
-            p.error(f"--{name.replace('_', '-')} must be >= 1")
+    if args.chunk < 1:
+        p.error("--chunk must be >= 1")
+    args.overrides = [f"{field}={getattr(args, flag)}" for flag, field in SHORTCUTS.items()
+                      if getattr(args, flag) is not None] + list(args.set)
+    try:  # every override checked before anything is written
+        from experiments.pipeline import build_config
+        build_config(args, envs.make(args.task))
+    except ValueError as e:
+        p.error(str(e))
     args.out = args.out or os.path.join("runs", f"{args.task}-{args.method}")
     return args
+
+
+def listing() -> str:
+    """The tasks, methods and recipes, one line each."""
+    import envs
+    from envs.tasks import REGISTRY
+    from fish_jax.recipes import RECIPE_DOCS
+    def first_line(cls):  # the class's own docstring, else its module's (a dataclass makes one up)
+        doc = cls.__doc__ or ""
+        if doc.startswith(cls.__name__ + "("):
+            doc = sys.modules[cls.__module__].__doc__ or ""
+        return doc.strip().splitlines()[0] if doc.strip() else ""
+    lines = ["tasks:"] + [f"  {name:22s} {first_line(REGISTRY[name])}" for name in envs.TASKS]
+    lines += ["methods:"] + [f"  {name:22s} {doc}" for name, doc in METHODS.items()]
+    lines += ["recipes:"] + [f"  {name:22s} {doc}" for name, doc in RECIPE_DOCS.items()]
+    return "\n".join(lines)
 
 
 def fail(msg: str) -> None:
@@ -161,7 +186,7 @@ def main(argv=None):
     import envs
     from experiments import common
     try:
-        env = envs.make(args.task, **common.view_overrides(args.views, args.full_width_views))
+        env = envs.make(args.task)
     except ValueError as e:
         fail(str(e))
     eval_placements = None if args.eval_placements is None else load_placements(args.eval_placements, env)

@@ -96,11 +96,8 @@ def test_bad_input(tmp_path, capsys, cache, full_run):
     _fails(["--bc-pad", "-1", "--out", out], capsys, "--bc-pad must be >= 0")
     _fails(["--bc-aux", "-1", "--out", out], capsys, "--bc-aux must be >= 0")
     _fails(["--encoder", "pooled", "--out", out], capsys, "invalid choice")
-    _fails(["--encoder-filters", "0", "--out", out], capsys, "--encoder-filters must be >= 1")
     _fails(["--ot-dims", "2,x", "--out", out], capsys, "--ot-dims must be a comma list of integers")
     _fails(["--ot-dims", "2,99", "--out", out], capsys, "ot_dims must be")
-    _fails(["--privileged", "agent,critic", "--out", out], capsys, "agent, base")
-    _fails(["--privileged", "agent", "--observation", "state", "--out", out], capsys, "privileged throughout")
     assert not os.path.exists(out)
     existing = tmp_path / "existing"
     existing.mkdir()
@@ -204,7 +201,7 @@ def test_state_observation_diagnostic(tmp_path, cache):
     res = main(TINY + ["--observation", "state", "--reward", "oracle", "--out", out, "--cache-dir", cache])
     assert 0 <= res["success_mean"] <= 1 and res["timing_s"]["phase1_bc"] < 1
     with open(os.path.join(out, "config.json")) as f:
-        assert json.load(f)["observation"] == "state"
+        assert json.load(f)["encoder"] == "identity"
     h = _history(out)
     assert h[-1]["updates"][0] == 20 and all(np.isfinite(h[-1]["critic_loss"]))
     assert not os.path.exists(os.path.join(out, "checkpoints", "phase1"))
@@ -224,13 +221,16 @@ def test_state_observation_bad_input(tmp_path, cache, capsys):
 
 def test_resume_config_check_tolerates_fields_added_since_at_their_defaults():
     from experiments.pipeline import config_differences
-    record = {"frames": 2000, "object_frame": "each", "ddpg": {"std": 0.3}, "seeds": [0, 1]}
-    old = {k: v for k, v in record.items() if k != "object_frame"}  # saved before the field existed
+    record = {"frames": 2000, "schedule": "rounds", "ddpg": {"std": 0.3}, "seeds": [0, 1]}
+    old = {k: v for k, v in record.items() if k != "schedule"}  # saved before the field existed
     assert config_differences(old, record) == set()
-    assert config_differences(old, {**record, "object_frame": "first"}) == {"object_frame"}
+    assert config_differences(old, {**record, "schedule": "interleaved"}) == {"schedule"}
     assert config_differences({**old, "frames": 1000}, record) == {"frames"}
     assert config_differences({**record, "gone": 1}, record) == {"gone"}
     assert config_differences({k: v for k, v in record.items() if k != "seeds"}, record) == {"seeds"}
+    # a field removed from TrainConfig: equal at the value that ran what remains, else not
+    assert config_differences({**record, "play_episodes": 0}, record) == set()
+    assert config_differences({**record, "play_episodes": 4}, record) == {"play_episodes"}
 
 
 def test_bc_progress_counts_the_steps_of_seeds_trained_at_the_same_time(capsys, monkeypatch):

@@ -1,6 +1,6 @@
 """Near-miss probe: does the OT return rank a success above a near miss on the same placement?
 
-    python -m experiments.near_miss --seed 0
+    python -m experiments.diagnostics.near_miss --seed 0
 
 The reward check's pairwise accuracy compares the expert with the base policy, whose
 misses are far; what phase 2 must tell apart late in training is a peg that goes in
@@ -30,7 +30,7 @@ from __future__ import annotations
 import argparse
 import os
 
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
 
 RADII_CM = (0.0, 0.5, 1.0, 1.5, 1.8, 2.1, 2.4, 2.7, 3.0, 4.0)
 NEAR_MISS_CM = 2.5
@@ -70,27 +70,24 @@ def main(argv=None):
 
     import envs
     from envs.demos import demo_state_features
-    from envs.peg_in_cup import tip_position
+    from envs.tasks.peg_in_cup import tip_position
     from experiments import common, pipeline
     from fish_jax.bc import BCPolicy
     from fish_jax.ot import ot_rewards
     from fish_jax.relational import keypoint_roles
-    from fish_jax.train import TrainConfig, bc_policy, make_ot_view, make_train, needs_roles
+    from fish_jax.recipes import make_config
+    from fish_jax.train import bc_policy, make_ot_view, make_train, needs_roles
 
-    p = argparse.ArgumentParser(prog="python -m experiments.near_miss", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m experiments.diagnostics.near_miss", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seed", type=int, default=0, help="BC encoder seed (cached)")
     p.add_argument("--placements", type=int, default=24)
-    p.add_argument("--encoder-filters", type=int, default=None, help="conv filters per layer (default 32)")
-    common.add_view_arguments(p, keypoints_per_view=True)
     args = p.parse_args(argv)
 
-    env = envs.make("peg_in_cup", **common.view_overrides(args.views, args.full_width_views))
+    env = envs.make("peg_in_cup")
     demos = common.get_demos(env)
     fns = common.env_fns(env)
-    cfg = TrainConfig(**pipeline.bc_recipe(env.name, filters=args.encoder_filters),
-                      **pipeline.ot_recipe(env.name, pipeline.BC_ENCODER[env.name]), views=len(env.views),
-                      keypoints_per_view=args.keypoints_per_view).for_env(fns)
+    cfg = make_config("fish", common.task_facts(env)).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
     _, k_bc, _ = common.seed_keys([args.seed])
     bc = jax.tree.map(lambda x: x[0], pipeline.phase1(program, cfg, env, demos, [args.seed], k_bc,

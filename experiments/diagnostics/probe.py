@@ -1,8 +1,8 @@
 """Linear probe: do the BC encoder's features say where the cup is relative to the peg
 at the steps where the residual must correct it?
 
-    python -m experiments.probe --seed 0            # the task's BC recipe
-    python -m experiments.probe --seed 0 --encoder dense --bc-pad 20
+    python -m experiments.diagnostics.probe --seed 0            # the task's BC recipe
+    python -m experiments.diagnostics.probe --seed 0 --encoder dense --bc-pad 20
 
 Rolls out the expert steering for a displaced goal (the cup plus a uniform offset of up
 to +-4 cm per axis, the size of VINN's error) on random placements, so that in the
@@ -23,7 +23,7 @@ from __future__ import annotations
 import argparse
 import os
 
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
 
 
 def _ridge_squared_errors(x_tr, y_tr, x_te, y_te, lam):
@@ -39,34 +39,31 @@ def main(argv=None):
     import numpy as np
 
     import envs
-    from envs.peg_in_cup import INNER_RADIUS, PEG_RADIUS, tip_position
+    from envs.tasks.peg_in_cup import INNER_RADIUS, PEG_RADIUS, tip_position
     from experiments import common, pipeline
     from fish_jax.bc import BCPolicy
     from fish_jax.encoder import HEADS
-    from fish_jax.train import TrainConfig, bc_policy, make_train
+    from fish_jax.recipes import make_config
+    from fish_jax.train import bc_policy, make_train
 
     clearance = INNER_RADIUS - PEG_RADIUS  # how far off the cup's axis the peg still goes in
-    p = argparse.ArgumentParser(prog="python -m experiments.probe", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m experiments.diagnostics.probe", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--bc-steps", type=int, default=None, help="default: the task's recipe")
     p.add_argument("--bc-pad", type=int, default=None, help="default: the task's recipe")
     p.add_argument("--encoder", default=None, choices=HEADS, help="default: the task's recipe")
     p.add_argument("--bc-aux", type=float, default=None, help="default: the task's recipe")
-    p.add_argument("--encoder-filters", type=int, default=None, help="conv filters per layer (default 32)")
-    p.add_argument("--play-episodes", type=int, default=None, help="default: the task's recipe")
     p.add_argument("--shadows", action="store_true", help="render the lights' shadows (demos and BC remade)")
-    common.add_view_arguments(p, keypoints_per_view=True)
-    p.add_argument("--image-size", type=int, default=84, help="pixels per side of each view")
+    p.add_argument("--image-size", type=int, default=84, help="pixels per side")
     p.add_argument("--episodes", type=int, default=200)
     args = p.parse_args(argv)
-    env = envs.make("peg_in_cup", shadows=args.shadows, image_size=args.image_size,
-                    **common.view_overrides(args.views, args.full_width_views))
+    env = envs.make("peg_in_cup", shadows=args.shadows, image_size=args.image_size)
     demos = common.get_demos(env)
     fns = common.env_fns(env)
-    cfg = TrainConfig(**pipeline.bc_recipe(env.name, args.bc_steps, args.bc_pad, args.encoder, args.bc_aux,
-                                                args.play_episodes, args.encoder_filters),
-                      views=len(env.views), keypoints_per_view=args.keypoints_per_view).for_env(fns)
+    given = dict(bc_steps=args.bc_steps, bc_pad=args.bc_pad, encoder=args.encoder, bc_aux_weight=args.bc_aux)
+    cfg = make_config("fish", common.task_facts(env),
+                      [f"{k}={v}" for k, v in given.items() if v is not None]).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
     _, k_bc, _ = common.seed_keys([args.seed])
     bc = jax.tree.map(lambda x: x[0], pipeline.phase1(program, cfg, env, demos, [args.seed], k_bc,
@@ -98,7 +95,7 @@ def main(argv=None):
     rmse = lambda sq: float(np.sqrt(sq.mean()))
     lams = [10.0 ** k for k in range(-3, 3)]
     print(f"BC {cfg.bc_steps} steps, pad {cfg.bc_pad}, {cfg.encoder} head, aux {cfg.bc_aux_weight:g}, "
-          f"play {cfg.play_episodes}, {cfg.encoder_filters} filters, seed {args.seed}: ridge readouts from z, RMSE")
+          f"seed {args.seed}: ridge readouts from z, RMSE")
     for target, ys in (("cup - tip", cup - tip), ("tip", tip), ("cup", cup)):
         for name, steps in (("approach", slice(4, 12)), ("insertion", slice(12, env.episode_length))):
             zs, rs = z[:, steps], ys[:, steps]

@@ -1,23 +1,23 @@
 """Development sweeps on *validation* placements (never the fixed evaluation set).
 
-    python -m experiments.sweep --seeds 0,1 --reward oracle ddpg.actor_lr=1e-5 ddpg.std=0.3
+    python -m experiments.diagnostics.sweep --reward oracle ddpg.actor_lr=1e-5 ddpg.std=0.3
 
 Loads the cached phase-1 encoders (runs BC if missing), trains FISH with the given
-overrides of `TrainConfig` / `DDPGConfig` fields and prints per-round metrics, with the
-periodic evaluation on 20 placements drawn uniformly from the task's region by a fixed
-generator (seed 2027), disjoint in purpose from `env.eval_placements` and from any
-"fresh" set used for reporting.  Recipe choices are made here, then reported with
+FIELD=VALUE overrides of the recipe (as `experiments.run --set`) on validation seeds
+(100 and up by default, disjoint from the reported 0..4) and prints per-round metrics,
+with the periodic evaluation on 20 placements drawn uniformly from the task's region by
+a fixed generator (seed 2027), each at least 2 cm from every fixed evaluation placement.  Recipe choices are made here, then reported with
 `experiments.run` on the fixed set.
 """
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import os
 import time
+from types import SimpleNamespace
 
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
 
 VALIDATION_SEED = 2027
 VALIDATION_SEEDS = "100,101"  # training seeds disjoint from the reported ones (0..4)
@@ -41,13 +41,6 @@ def validation_placements(env, n=20):
     raise ValueError(f"could not draw {n} placements {MIN_DISTANCE} m from every evaluation placement")
 
 
-def _parse_value(s):
-    try:
-        return ast.literal_eval(s)
-    except (ValueError, SyntaxError):
-        return s
-
-
 def main(argv=None):
     import jax
     import jax.numpy as jnp
@@ -55,48 +48,37 @@ def main(argv=None):
 
     import envs
     from experiments import common, pipeline
-    from fish_jax.train import TrainConfig, make_train
+    from fish_jax.train import make_train
 
-    p = argparse.ArgumentParser(prog="python -m experiments.sweep", description=__doc__,
+    p = argparse.ArgumentParser(prog="python -m experiments.diagnostics.sweep", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--task", default="peg_in_cup")
+    p.add_argument("--recipe", default="fish")
     p.add_argument("--seeds", default=VALIDATION_SEEDS)
     p.add_argument("--reward", default="ot", choices=("ot", "oracle"))
     p.add_argument("--frames", type=int, default=2000)
     p.add_argument("--observation", default="pixels", choices=("pixels", "state"),
                    help="state: privileged features in place of the encoder (no phase 1), to tell "
-                        "an RL-loop limit from a perception limit")
-    p.add_argument("--privileged", default="", help="comma list: agent, base (see experiments.run --help)")
-    common.add_view_arguments(p)
-    p.add_argument("--image-size", type=int, default=84, help="pixels per side of each view")
+                        "an RL-loop limit from a perception limit (experiments.diagnostics.state)")
+    p.add_argument("--image-size", type=int, default=84, help="pixels per side")
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
-    p.add_argument("overrides", nargs="*", help="field=value or ddpg.field=value")
+    p.add_argument("overrides", nargs="*", help="FIELD=VALUE, dotted for DDPG's fields (as experiments.run --set)")
     args = p.parse_args(argv)
-    env = envs.make(args.task, image_size=args.image_size, **common.view_overrides(args.views, args.full_width_views))
+    env = envs.make(args.task, image_size=args.image_size)
     demos = common.get_demos(env)
     seeds = [int(s) for s in args.seeds.split(",") if s]
-    ddpg_over = {k[5:]: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if k.startswith("ddpg.")}
-    top_over = {k: _parse_value(v) for k, v in (o.split("=", 1) for o in args.overrides) if not k.startswith("ddpg.")}
-    name = "peg_in_cup" if env.name == "peg_in_cup_one_demo" else env.name  # the same recipe
-    recipe = pipeline.bc_recipe(name, *(top_over.pop(k, None) for k in ("bc_steps", "bc_pad", "encoder",
-                                                                             "bc_aux_weight", "play_episodes",
-                                                                             "encoder_filters")))
-    recipe.update(pipeline.ot_recipe(name, recipe["encoder"], args.observation,
-                                     *(top_over.pop(k, None) for k in ("ot_features", "ot_cost", "ot_dims"))))
-    recipe.update(pipeline.agent_recipe(name, recipe["encoder"], args.observation,
-                                        *(top_over.pop(k, None) for k in ("agent_features", "object_frame", "base")),
-                                        task_base=env.task.base_policy))
-    cfg = TrainConfig(method="fish", reward=args.reward, frames=args.frames,
-                      observation=args.observation, privileged=tuple(x for x in args.privileged.split(",") if x),
-                      views=len(env.views),
-                      **recipe,
-                      ddpg=pipeline.ddpg_defaults(name).replace(**ddpg_over)).replace(**top_over)
+    try:
+        cfg = pipeline.build_config(SimpleNamespace(
+            recipe=args.recipe, method="fish", observation=args.observation,
+            overrides=[f"frames={args.frames}", f"reward={args.reward}"] + args.overrides), env)
+    except ValueError as e:
+        p.error(str(e))
     fns, train_demos = common.train_inputs(env, demos, cfg)
     fns = fns._replace(eval_placements=validation_placements(env))
     program = make_train(fns, train_demos, cfg)
     cfg = cfg.for_env(fns)
     keys, k_bc, k_rl = common.seed_keys(seeds)
-    if args.observation == "state":  # no phase 1: the same (empty) params for every seed
+    if cfg.encoder == "identity":  # no phase 1: the same (empty) params for every seed
         bc_params, init = {}, jax.vmap(program.init, in_axes=(0, None))
     else:
         bc_params = pipeline.phase1(program, cfg, env, demos, seeds, k_bc, common.DEFAULT_CACHE)
@@ -122,14 +104,10 @@ def main(argv=None):
             f.write(json.dumps({"overrides": args.overrides, "reward": args.reward, "seeds": seeds,
                                 "observation": args.observation,
                                 "base_val_success": float(np.asarray(base["success"]).mean()),
-                                "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad, "encoder": cfg.encoder, "aux": cfg.bc_aux_weight,
-                                       "play": cfg.play_episodes, "filters": cfg.encoder_filters},
+                                "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad, "encoder": cfg.encoder, "aux": cfg.bc_aux_weight},
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
-                                "agent": cfg.agent_features, "object_frame": cfg.object_frame, "base": cfg.base,
-                                **({"views": list(env.views), "full_width": env.full_width_views,
-                                    "keypoints_per_view": cfg.keypoints_per_view} if len(env.views) > 1 else {}),
+                                "agent": cfg.agent_features, "base": cfg.base,
                                 **({"image_size": env.image_size} if env.image_size != 84 else {}),
-                                "privileged": list(cfg.privileged),
                                 "final": final.tolist(), "last3": float(last3),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")
 

@@ -15,7 +15,7 @@ import sys
 import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -178,20 +178,21 @@ def bench_ot(quick: bool) -> dict:
 
 def bench_encoder(quick: bool) -> dict:
     try:
-        from experiments.bench_encoder import bench_encoder as be
+        from experiments.benchmarks.bench_encoder import bench_encoder as be
     except ImportError as e:
         return {"skipped": f"encoder bench unavailable: {e}"}
     return be(batch=8 if quick else 64, reps=2 if quick else 10, quick=quick)
 
 
-def _cli_recipe(task: str, quick: bool) -> dict:
-    """TrainConfig fields of the CLI's recipe for `task` (encoder head, OT and agent views,
-    DDPG defaults); `quick` shrinks the networks and their batch."""
-    from experiments import pipeline
-    encoder = pipeline.bc_recipe(task)["encoder"]
-    dcfg = pipeline.ddpg_defaults(task)
-    return dict(encoder=encoder, **pipeline.ot_recipe(task, encoder), **pipeline.agent_recipe(task, encoder),
-                ddpg=dcfg.replace(hidden=64 if quick else dcfg.hidden, batch_size=64 if quick else dcfg.batch_size))
+def _cli_config(env, quick: bool, **fields):
+    """The CLI's default config (the fish recipe) for `env` with `fields` replaced; `quick`
+    shrinks the networks and their batch."""
+    from experiments import common
+    from fish_jax.recipes import make_config
+    cfg = make_config("fish", common.task_facts(env))
+    dcfg = cfg.ddpg
+    return cfg.replace(**fields, ddpg=dcfg.replace(hidden=64 if quick else dcfg.hidden,
+                                                   batch_size=64 if quick else dcfg.batch_size))
 
 
 def bench_seeds(quick: bool) -> dict:
@@ -201,7 +202,7 @@ def bench_seeds(quick: bool) -> dict:
     import envs
     from experiments import common
     from experiments.pipeline import map_on_threads
-    from fish_jax.train import TrainConfig, make_train
+    from fish_jax.train import make_train
     env = envs.make("peg_in_cup", image_size=84)
     demos = common.get_demos(env)
     p_envs = 4
@@ -209,8 +210,8 @@ def bench_seeds(quick: bool) -> dict:
     # evaluation once, at the end.  Small enough that the 26 seed-runs at S = 1, 4, 8
     # and their compiles keep `make bench` near its 15-minute budget.
     frames = env.episode_length * p_envs * 2
-    cfg = TrainConfig(frames=frames, parallel_envs=p_envs, seed_frames=env.episode_length * p_envs, bc_steps=0,
-                      bc_batch=8, eval_every=2, **_cli_recipe(env.name, quick))
+    cfg = _cli_config(env, quick, frames=frames, parallel_envs=p_envs, seed_frames=env.episode_length * p_envs,
+                      bc_steps=0, bc_batch=8, eval_every=2)
     program = make_train(common.env_fns(env), common.as_train_demos(demos), cfg)
     n_rounds = cfg.for_env(common.env_fns(env)).rounds
     bc1 = jax.jit(program.pretrain)(jax.random.PRNGKey(0))[0]
@@ -262,12 +263,11 @@ def bench_round(quick: bool) -> dict:
     from fish_jax.bc import BCPolicy
     from fish_jax.ot import ot_rewards
     from fish_jax.replay import replay_add, replay_init, replay_sample
-    from fish_jax.train import TrainConfig, bc_policy, make_ot_view, make_train, scale_action_tiles
+    from fish_jax.train import bc_policy, make_ot_view, make_train, scale_action_tiles
     env = envs.make("peg_in_cup")
     demos = common.get_demos(env)
     fns = common.env_fns(env)
-    cfg = TrainConfig(bc_steps=0, bc_batch=8, parallel_envs=4 if quick else 10,
-                      **_cli_recipe(env.name, quick)).for_env(fns)
+    cfg = _cli_config(env, quick, bc_steps=0, bc_batch=8, parallel_envs=4 if quick else 10).for_env(fns)
     program = make_train(fns, common.as_train_demos(demos), cfg)
     P, T, A = cfg.parallel_envs, env.episode_length, env.action_size
     n_upd = cfg.episode_frames // cfg.frames_per_update
@@ -446,7 +446,7 @@ def markdown(results: dict, notes: str = "") -> str:
 
 
 def main(argv=None):
-    p = argparse.ArgumentParser(prog="python -m experiments.bench", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m experiments.benchmarks.bench", description=__doc__)
     p.add_argument("--quick", action="store_true", help="small sizes (for the test suite)")
     p.add_argument("--only", default=None, help="comma list of: render,env,ot,encoder,seeds,round (writes "
                    "benchmarks_partial.json and BENCHMARKS_partial.md; the full run's files stay)")
@@ -455,7 +455,7 @@ def main(argv=None):
     p.add_argument("--cache-dir", default=None, help="with --e2e: an absent or empty directory for the run's "
                    "phase-1 cache, kept afterwards (default: a temporary one)")
     args = p.parse_args(argv)
-    root = os.path.join(os.path.dirname(__file__), "..")
+    root = os.path.join(os.path.dirname(__file__), "..", "..")
     out = args.out or root
     os.makedirs(out, exist_ok=True)
     if args.e2e:
