@@ -101,7 +101,7 @@ def main(argv=None):
     print(f"final val success {final.mean():.2f} per seed {final.tolist()}  mean of last 3 rounds {last3:.2f}")
     if args.log:
         with open(args.log, "a") as f:
-            f.write(json.dumps({"overrides": args.overrides, "reward": args.reward, "seeds": seeds,
+            f.write(json.dumps({"task": args.task, "recipe": args.recipe, "overrides": args.overrides, "reward": args.reward, "seeds": seeds,
                                 "observation": args.observation,
                                 "base_val_success": float(np.asarray(base["success"]).mean()),
                                 "bc": {"steps": cfg.bc_steps, "pad": cfg.bc_pad, "encoder": cfg.encoder, "aux": cfg.bc_aux_weight},
