@@ -250,9 +250,13 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
 def reward_check(args, env, demos, cfg, bc_params, keys, out):
     """The OT-reward check for every seed's encoder; saved as reward_check.json/png in `out`."""
     t0 = time.time()
+    _progress(f"reward check: compiling the expert's, the base's and 6 perturbed rollouts on 8 placements "
+              f"x {len(keys)} seed(s) ...")
     check = jax.jit(jax.vmap(make_reward_check(env, demos.pixels, demos.actions, cfg)))
-    rc = check(bc_params, jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys))
-    rc = jax.tree.map(np.asarray, rc)
+    seed_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys)
+    check = check.lower(bc_params, seed_keys).compile()
+    _progress(f"reward check: running {8 * 8 * len(keys)} rollouts (compiled in {time.time() - t0:.0f} s) ...")
+    rc = jax.tree.map(np.asarray, check(bc_params, seed_keys))
     per_seed = [summarize(jax.tree.map(lambda x: x[i], rc)) for i in range(len(keys))]
     summary = {"per_seed": per_seed,
                "pairwise_accuracy_mean": float(np.mean([s["pairwise_accuracy"] for s in per_seed])),
@@ -326,6 +330,8 @@ def run_experiment(args, env, demos, eval_placements):
     if args.method == "reward-check":
         return rc_summary
 
+    _progress("phase 2: compiling the online rounds and the evaluation (a minute or more on a CPU) ..." if cfg.rounds
+              else "compiling the evaluation ...")
     carry, ctx = compiled(key, "init", init, k_rl, bc_params)(k_rl, bc_params)
     meta = {"config": json.dumps(record, sort_keys=True)}
     history = []
@@ -410,7 +416,12 @@ def run_experiment(args, env, demos, eval_placements):
                 for i, s in enumerate(seeds):
                     w.writerow([r, s] + [h[k][i] for k in keys_])
     if not args.no_media:
+        _progress("writing figures and GIFs ...")
         plots.write_all(out, history, placements, ev, env, name)
+        sys.stderr.write("\r" + " " * 150 + "\r")
     print(f"{args.method} on {args.task}: success {mean:.2f} (95% CI {lo:.2f}..{hi:.2f}) over "
-          f"{len(seeds)} seeds x {len(placements)} placements; outputs in {out}")
+          f"{len(seeds)} seeds x {len(placements)} placements")
+    opened = [f for f in (f"{name}.json", "learning_curve.png", f"placements_{name}.png", "reward_check.png")
+              if os.path.exists(os.path.join(out, f))]
+    print(f"outputs in {out}: " + ", ".join(opened))
     return results
