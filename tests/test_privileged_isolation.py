@@ -1,12 +1,14 @@
-"""Nothing privileged reaches the default recipe: garbage in the env's dense reward and
-state features leaves every training metric that does not report them unchanged."""
+"""Nothing privileged reaches the default recipe: garbage in the env's dense reward leaves
+every training metric that does not report it unchanged, and the env's state features
+have no way in (EnvFns has no field for them; the state diagnostic is an adapter that
+replaces the observation, experiments.diagnostics.state)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
 
 from experiments import common
 from fish_jax.recipes import TaskFacts, make_config
-from fish_jax.train import make_train
+from fish_jax.train import EnvFns, make_train
 
 TINY = ["frames=60", "parallel_envs=3", "seed_frames=20", "bc_steps=3", "bc_batch=4",
         "ddpg.hidden=16", "ddpg.batch_size=8", "ddpg.critic_warmup=2"]
@@ -14,9 +16,9 @@ TINY = ["frames=60", "parallel_envs=3", "seed_frames=20", "bc_steps=3", "bc_batc
 
 def test_default_recipe_ignores_the_privileged_functions(peg_env, peg_demos):
     cfg = make_config("fish", TaskFacts(), TINY)
+    assert "state_features" not in EnvFns._fields
     fns = common.env_fns(peg_env)
-    garbage = fns._replace(dense_reward=lambda s: jnp.full((), jnp.nan),
-                           state_features=lambda s: jnp.full((8,), jnp.nan))
+    garbage = fns._replace(dense_reward=lambda s: jnp.full((), jnp.nan))
     demos = common.as_train_demos(peg_demos)
     runs = [jax.jit(make_train(f, demos, cfg).train)(jax.random.PRNGKey(3)) for f in (fns, garbage)]
     (_, real), (_, fake) = jax.tree.map(np.asarray, runs)
