@@ -93,10 +93,10 @@ def test_bad_input(tmp_path, capsys, cache, full_run):
     _fails(["--task", "nope", "--out", out], capsys, "peg_in_cup")
     _fails(["--method", "nope", "--out", out], capsys, "fish, openloop, vinn, bc")
     _fails(["--base", "nope", "--out", out], capsys, "invalid choice")
-    _fails(["--bc-pad", "-1", "--out", out], capsys, "--bc-pad must be >= 0")
-    _fails(["--bc-aux", "-1", "--out", out], capsys, "--bc-aux must be >= 0")
+    _fails(["--bc-pad", "-1", "--out", out], capsys, "bc_pad=-1: must be >= 0")
+    _fails(["--bc-aux", "-1", "--out", out], capsys, "bc_aux_weight=-1.0: must be >= 0")
     _fails(["--encoder", "pooled", "--out", out], capsys, "invalid choice")
-    _fails(["--ot-dims", "2,x", "--out", out], capsys, "--ot-dims must be a comma list of integers")
+    _fails(["--ot-dims", "2,x", "--out", out], capsys, "ot_dims must be a non-empty tuple of feature indices")
     _fails(["--ot-dims", "2,99", "--out", out], capsys, "ot_dims must be")
     assert not os.path.exists(out)
     existing = tmp_path / "existing"
