@@ -117,6 +117,59 @@ def test_bad_input(tmp_path, capsys, cache, full_run):
     assert not os.path.exists(out)
 
 
+def test_bad_set_and_recipe_are_refused_before_anything_is_written(tmp_path, capsys):
+    out = tmp_path / "never"
+    err = _fails(["--set", "nope=1", "--out", str(out)], capsys, "unknown field 'nope'; valid fields: ")
+    for name in ("frames", "bc_steps", "ddpg.std", "ddpg.noise_corr", "ddpg.hidden"):
+        assert name in err.split("valid fields: ")[1]
+    _fails(["--set", "ddpg.std=abc", "--out", str(out)], capsys, "--set ddpg.std=abc: expected a float")
+    _fails(["--set", "ddpg.hidden=1.5", "--out", str(out)], capsys, "--set ddpg.hidden=1.5: expected an int")
+    _fails(["--set", "ddpg.noise_corr=1.5", "--out", str(out)], capsys, "--set ddpg.noise_corr=1.5: must be in [0, 1)")
+    _fails(["--set", "ddpg.std", "--out", str(out)], capsys, "expected FIELD=VALUE")
+    _fails(["--recipe", "nope", "--out", str(out)], capsys, "unknown recipe 'nope'; valid recipes: fish, paper")
+    assert not out.exists()
+
+
+def test_list_prints_the_tasks_methods_and_recipes(capsys):
+    import envs
+    from experiments.run import METHODS
+    from fish_jax.recipes import RECIPES
+    with pytest.raises(SystemExit) as e:
+        main(["--list"])
+    assert e.value.code == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert [l for l in lines if not l.startswith(" ")] == ["tasks:", "methods:", "recipes:"]
+    listed = [l.split()[0] for l in lines if l.startswith(" ")]
+    assert listed == list(envs.TASKS) + list(METHODS) + list(RECIPES)
+
+
+def test_help_shows_the_groups(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["--help"])
+    assert e.value.code == 0
+    out = capsys.readouterr().out
+    headings = [l.split(" (")[0].rstrip(":") for l in out.splitlines() if l and not l.startswith(" ") and l.endswith(":")]
+    assert headings == ["options", "the run", "FISH's recipe", "the paper's ablations", "diagnostics",
+                        "output and resume"]
+    assert "--set FIELD=VALUE" in out
+    assert "(--set bc_steps; fish recipe: 1000)" in " ".join(out.split())
+
+
+def test_set_and_shortcut_flags_land_in_the_config(peg_env):
+    from experiments.pipeline import build_config
+    from experiments.run import parse_args
+    cfg = build_config(parse_args(["--bc-steps", "7", "--set", "ddpg.std=0.2"]), peg_env)
+    assert cfg.bc_steps == 7 and cfg.ddpg.std == 0.2
+    assert cfg.encoder == "keypoints" and cfg.ddpg.hidden == 256  # the rest is the fish recipe's
+    cfg = build_config(parse_args(["--recipe", "paper"]), peg_env)
+    assert cfg.encoder == "dense" and cfg.ddpg.hidden == 1024 and cfg.base == peg_env.task.base_policy
+    # --set comes after the shortcuts, so it wins; a later --set wins over an earlier one
+    cfg = build_config(parse_args(["--recipe", "paper", "--ddpg-hidden", "64", "--set", "ddpg.hidden=32",
+                                   "--set", "frames=400", "--set", "frames=600"]), peg_env)
+    assert cfg.ddpg.hidden == 32 and cfg.frames == 600 and cfg.encoder == "dense"
+    assert cfg.method == "fish" and build_config(parse_args(["--method", "reward-check"]), peg_env).method == "fish"
+
+
 def test_corrupt_checkpoint_on_resume(full_run, tmp_path, cache, capsys):
     import shutil
     out_full, _ = full_run
