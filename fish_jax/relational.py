@@ -79,15 +79,27 @@ def keypoint_roles(demo_feats: jax.Array, first_feats: jax.Array | None = None,
     placement = jnp.sqrt(power)
     robot = jnp.maximum(motion - placement, 0.0)
     robot = robot / jnp.maximum(robot.sum(), 1e-8)
-    # the object: the group of movers whose displacements agree with one another
+    # the object: a group of movers whose displacements agree with one another; every mover
+    # anchors a candidate group, and the one whose members follow it most closely wins
     pair = ((disp[:, :, None] - disp[:, None, :]) ** 2).sum(-1).mean(0)  # [K, K]
     mover = placement >= _MOVERS * placement.max()
     agree = (pair <= object_tolerance * jnp.maximum(power[:, None], power[None, :])) & mover[:, None] & mover[None, :]
-    anchor = jnp.argmax((agree * power[None, :]).sum(1))
-    group = agree[anchor].astype(jnp.float32)
-    common = jnp.einsum("mkd,k->md", disp, group) / jnp.maximum(group.sum(), 1.0)
-    mismatch = ((disp - common[:, None]) ** 2).sum(-1).mean(0) / jnp.maximum((common ** 2).sum(-1).mean(), 1e-8)
-    obj = jnp.maximum(1.0 - mismatch / object_tolerance, 0.0)
+    groups = agree.astype(jnp.float32)  # [A, K]: row a, the group anchored at keypoint a
+    common = jnp.einsum("mkd,ak->amd", disp, groups) / jnp.maximum(groups.sum(1), 1.0)[:, None, None]
+    first_miss = ((disp[None] - common[:, :, None]) ** 2).sum(-1).mean(1)  # [A, K]
+    # Several demos add evidence: the object's keypoints stay displaced across the demos as
+    # the group is at the first frame, at every frame (one drawn to the robot later is not).
+    n, t = kp.shape[:2]
+    across = kp - kp.mean(0)  # [N, T, K, 2]
+    demo_common = common[:, :n] - common[:, :n].mean(1, keepdims=True)  # [A, N, 2]
+    demo_miss = ((across[None] - demo_common[:, :, None, None]) ** 2).sum(-1).mean((1, 2))  # [A, K]
+    m = firsts.shape[0]  # weights: the degrees of freedom each kind of frame carries (none: one demo)
+    miss = ((m - 1) * first_miss + (n - 1) * t * demo_miss) / ((m - 1) + (n - 1) * t)
+    mismatch = miss / jnp.maximum((common ** 2).sum(-1).mean(1), 1e-8)[:, None]  # [A, K]
+    weights = jnp.maximum(1.0 - mismatch / object_tolerance, 0.0)
+    support = jnp.where(mover, (weights * power[None, :]).sum(1), -1.0)
+    anchor = jnp.argmax(support)
+    obj, mismatch = weights[anchor], mismatch[anchor]
     obj = jnp.where(obj.sum() > 0, obj, jax.nn.one_hot(jnp.argmin(mismatch), obj.shape[0]))
     return KeypointRoles(robot, obj / obj.sum())
 

@@ -105,3 +105,17 @@ def test_robot_offsets_scale_gives_unit_rms_on_the_demo_frames():
     np.testing.assert_allclose(np.sqrt(np.mean(demo[..., [0, 1, 6, 7]] ** 2)), 1.0, rtol=1e-5)  # robot coords
     raw = np.asarray(robot_offsets(z, roles))
     np.testing.assert_allclose(demo * np.sqrt(np.mean(raw[..., [0, 1, 6, 7]] ** 2)), raw, atol=1e-5)
+
+
+def test_several_demos_reject_an_object_keypoint_that_leaves_the_object():
+    """A keypoint on the object at the first frame that follows the robot from step 3
+    on: the demos' later frames show it (three demos); one demo cannot, and keeps it."""
+    kp = np.asarray(_demos(3))
+    drifter = kp[:, :, 2:3].copy()
+    drifter[:, 3:] = kp[:, 3:, 0:1]  # from step 3 on it sits on robot keypoint 0
+    with_drifter = jnp.asarray(np.concatenate([kp, drifter], 2))  # keypoint 6
+    firsts = _z(jnp.concatenate([_firsts(), _firsts()[:, 2:3]], 1))
+    obj = np.asarray(keypoint_roles(_z(with_drifter), firsts).object)
+    assert obj[6] < 1e-5 and obj[2:4].min() > 0.3
+    one = np.asarray(keypoint_roles(_z(with_drifter[:1]), firsts).object)
+    assert one[6] > 0.2 and one[2:4].min() > 0.2
