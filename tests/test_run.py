@@ -8,7 +8,8 @@ import pytest
 from experiments import common
 from experiments.run import main
 
-TINY = ["--seeds", "2", "--frames", "80", "--parallel-envs", "2", "--bc-steps", "5", "--bc-batch", "8",
+# Three rounds of 2 episodes x 20 steps; updates start in round 1 (after 40 seed frames).
+TINY = ["--seeds", "2", "--frames", "120", "--parallel-envs", "2", "--bc-steps", "5", "--bc-batch", "8",
         "--seed-frames", "40", "--ddpg-hidden", "32", "--ddpg-batch", "16", "--chunk", "1",
         "--skip-reward-check"]
 
@@ -43,31 +44,60 @@ def test_tiny_run_outputs(full_run):
         assert os.path.isdir(os.path.join(out, "checkpoints", ck))
     assert len(res["success_per_seed"]) == 2 and 0 <= res["success_mean"] <= 1
     h = _history(out)
-    assert len(h) == 2 and h[-1]["frames"] == [80, 80]
-    assert h[-1]["updates"][0] == 20  # one update per 2 frames after the 40 seed frames
+    assert len(h) == 3 and h[-1]["frames"] == [120, 120]
+    assert [r["updates"][0] for r in h] == [0, 20, 40]  # one update per 2 frames after the 40 seed frames
 
 
-def test_resume_equals_uninterrupted_and_is_deterministic(full_run, tmp_path, cache, monkeypatch):
+def _final_carries(outs, env, demos):
+    """The carries TINY runs checkpointed last (agent, replay, rng, ...), in their structure."""
+    import jax
+    from experiments.pipeline import build_config
+    from experiments.run import parse_args
+    from fish_jax.train import make_train
+    args = parse_args(TINY)
+    cfg = build_config(args, env)
+    program = make_train(*common.train_inputs(env, demos, cfg), cfg)
+    _, k_bc, k_rl = common.seed_keys(args.seed_list)
+    bc_like = jax.eval_shape(jax.vmap(lambda k: program.pretrain(k)[0]), k_bc)
+    carry_like, _ = jax.eval_shape(jax.vmap(program.init), k_rl, bc_like)
+    return [common.load_tree(os.path.join(out, "checkpoints", "final"), carry_like)[0] for out in outs]
+
+
+def test_resume_after_updates_equals_uninterrupted(full_run, tmp_path, cache, monkeypatch, peg_env, peg_demos):
+    """Interrupted after round 1's checkpoint (20 updates done), then resumed: the last round
+    runs from the checkpoint, and the final agent (actor, critic, target, optimiser states),
+    replay and rng equal the uninterrupted run's bit for bit. A resume that re-initialised
+    any of them, or started over, would fail."""
+    import jax
     out_full, res_full = full_run
     out = str(tmp_path / "run")
     real_save = common.save_tree
-    calls = {"n": 0}
+    saved = []
 
-    def interrupt_after_first_round(path, tree, meta=None):
+    def interrupt_after_the_second_round(path, tree, meta=None):
         real_save(path, tree, meta)
-        if path.endswith("latest"):
-            calls["n"] += 1
+        saved.append(os.path.basename(path))
+        if saved.count("latest") == 2:  # --chunk 1: one checkpoint per round
             raise KeyboardInterrupt
 
-    monkeypatch.setattr(common, "save_tree", interrupt_after_first_round)
+    monkeypatch.setattr(common, "save_tree", interrupt_after_the_second_round)
     with pytest.raises(SystemExit) as e:
         main(TINY + ["--out", out, "--cache-dir", cache])
-    assert e.value.code == 130 and calls["n"] == 1
-    monkeypatch.setattr(common, "save_tree", real_save)
-    assert len(_history(out)) == 1
+    assert e.value.code == 130 and saved == ["phase1", "latest", "latest"]
+    assert [r["updates"] for r in _history(out)] == [[0, 0], [20, 20]]  # updates had begun
+    saved.clear()
     res = main(TINY + ["--out", out, "--cache-dir", cache, "--resume"])
+    assert saved == ["latest", "final"]  # one round run: continued, not started over
     assert _history(out) == _history(out_full)
     assert res["success_per_seed"] == res_full["success_per_seed"]
+    full, resumed = _final_carries([out_full, out], peg_env, peg_demos)
+    assert int(full.updates[0]) == 40 and int(full.replay.size[0]) == 6
+    parts = [(f"agent.{k}", getattr(full.agent, k), getattr(resumed.agent, k)) for k in full.agent._fields]
+    parts += [(k, getattr(full, k), getattr(resumed, k)) for k in full._fields if k != "agent"]
+    for name, want, got in parts:
+        assert jax.tree.structure(got) == jax.tree.structure(want), name
+        for x, y in zip(jax.tree.leaves(want), jax.tree.leaves(got)):
+            np.testing.assert_array_equal(np.asarray(y), np.asarray(x), err_msg=name)
 
 
 def test_eval_placements_file(full_run, tmp_path, cache):
@@ -226,6 +256,7 @@ def test_reward_check_method_writes_its_outputs(tmp_path, cache, monkeypatch):
 def _interleaved_argv():
     argv = list(TINY)
     argv[argv.index("--parallel-envs") + 1] = "1"
+    argv[argv.index("--frames") + 1] = "80"
     return argv + ["--schedule", "interleaved"]
 
 
@@ -251,7 +282,8 @@ def test_state_observation_diagnostic(tmp_path, cache):
     """--observation state: privileged features for z, no phase 1 (nothing cached), no frames."""
     out = str(tmp_path / "state")
     before = sorted(os.listdir(os.path.join(cache, "peg_in_cup"))) if os.path.isdir(os.path.join(cache, "peg_in_cup")) else []
-    res = main(TINY + ["--observation", "state", "--reward", "oracle", "--out", out, "--cache-dir", cache])
+    res = main(TINY + ["--frames", "80", "--observation", "state", "--reward", "oracle", "--out", out,
+                       "--cache-dir", cache])
     assert 0 <= res["success_mean"] <= 1 and res["timing_s"]["phase1_bc"] < 1
     with open(os.path.join(out, "config.json")) as f:
         assert json.load(f)["encoder"] == "identity"
