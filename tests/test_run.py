@@ -109,6 +109,36 @@ def test_eval_placements_file(full_run, tmp_path, cache):
     assert os.path.exists(os.path.join(out, "metrics_fresh.json"))
 
 
+# What the CLI itself writes on a run (experiments/pipeline.py's progress lines and
+# final summary); anything else is a library's warning or log line.
+PROJECT_LINES = ("phase 1: ", "reward check: ", "phase 2: compiling", "compiling the evaluation", "frames ",
+                 "writing figures and GIFs", "fish on peg_in_cup: success ", "outputs in ")
+
+
+def test_a_cli_run_prints_only_the_projects_lines(full_run, tmp_path, cache):
+    """`python -m experiments.run` in a fresh process: every line on stdout and stderr, split
+    at \\r and \\n, is one of the project's; no Warp, absl or XLA lines. TINY's config, so
+    its BC encoders are cached; its online programs compile once (a fresh process lowers
+    them to other text than this one, which has lowered other programs first) and come
+    from the persistent compilation cache on later runs of this test."""
+    import subprocess
+    import sys
+    out = str(tmp_path / "run")
+    root = os.path.join(os.path.dirname(__file__), "..")
+    proc = subprocess.run([sys.executable, "-m", "experiments.run"] + TINY + ["--out", out, "--cache-dir", cache],
+                          cwd=root, capture_output=True, text=True, timeout=600,
+                          env={**os.environ, "MUJOCO_GL": "egl"})
+    assert proc.returncode == 0, proc.stderr
+    for stream, text in (("stdout", proc.stdout), ("stderr", proc.stderr)):
+        lines = [l.strip() for l in text.replace("\r", "\n").split("\n") if l.strip()]
+        foreign = [l for l in lines if not l.startswith(PROJECT_LINES)]
+        assert not foreign, f"{stream}: {foreign}"
+    assert [l.split(":")[0] for l in proc.stdout.splitlines()] == ["fish on peg_in_cup", f"outputs in {out}"]
+    assert "frames 120/120" in proc.stderr
+    with open(os.path.join(out, "metrics.json")) as f:
+        assert json.load(f)["success_per_seed"] == full_run[1]["success_per_seed"]
+
+
 def _fails(argv, capsys, match):
     with pytest.raises(SystemExit) as e:
         main(argv)
