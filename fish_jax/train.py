@@ -32,7 +32,7 @@ from fish_jax import ddpg
 from fish_jax.bc import BCPolicy, pretrain_bc
 from fish_jax.encoder import HEADS, encoder_feature_dim
 from fish_jax.ot import COSTS, auto_reward_scale, ot_rewards
-from fish_jax.relational import keypoint_roles, relational_features, robot_offsets, robot_offsets_scale
+from fish_jax.relational import KeypointRoles, keypoint_roles, relational_features, robot_offsets, robot_offsets_scale
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
 METHODS = ("fish", "openloop", "vinn", "bc")
@@ -174,6 +174,19 @@ class Carry(NamedTuple):
     round: jax.Array
 
 
+@struct.dataclass
+class Context:
+    """What phase 1 leaves phase 2: the BC parameters, the demos' features and VINN's keys and
+    values; with keypoint roles (fish_jax.relational), what the OT reward and agent views read."""
+    bc: Any  # BC parameters ({} with encoder="identity")
+    demo_feats: jax.Array  # [N, T+1, D]
+    keys: jax.Array  # VINN's
+    values: jax.Array
+    roles: KeypointRoles | None = None  # ot_features="relational" or agent_features != "z"
+    offsets_scale: jax.Array | None = None  # agent_features != "z": the robot offsets' RMS over the demos
+    demo_agent_views: jax.Array | None = None  # agent_features="deviation": [N, T+1, D]
+
+
 class Program(NamedTuple):
     pretrain: Callable  # (rng, progress=None) -> (bc_params, bc_losses); progress(step): bc.pretrain_bc
     init: Callable  # (rng, bc_params) -> (carry, context)
@@ -271,34 +284,31 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     def make_context(bc_params, k_run):
         demo_feats = encode(bc_params, demo_pixels)  # [N, T+1, D]
         keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
-        ctx = {"bc": bc_params, "demo_feats": demo_feats, "keys": keys, "values": values}
+        roles = offsets_scale = demo_agent_views = None
         if needs_roles(config):  # read once, not per step
             roles = keypoint_roles(demo_feats, first_round_feats(bc_params, k_run))
-            ctx["roles"] = roles
         if config.agent_features in ("relational", "deviation"):
-            scale = robot_offsets_scale(demo_feats, roles)
-            ctx["agent_view"] = (roles, scale)
-            if config.agent_features == "deviation":  # the demos' own relational views [N, T+1, D]
-                ctx["demo_agent_views"] = robot_offsets(demo_feats, roles) / scale
-        return ctx
+            offsets_scale = robot_offsets_scale(demo_feats, roles)
+            if config.agent_features == "deviation":
+                demo_agent_views = robot_offsets(demo_feats, roles) / offsets_scale
+        return Context(bc_params, demo_feats, keys, values, roles, offsets_scale, demo_agent_views)
 
     def agent_view(ctx, z, t, demo_idx):
         """What the actor and critic see: z or its relational view (with "deviation", beside its
         deviation from demo `demo_idx`'s at step t; t and demo_idx broadcast against z's leading axes)."""
         if config.agent_features == "z":
             return z
-        roles, scale = ctx["agent_view"]
-        view = robot_offsets(z, roles) / scale
+        view = robot_offsets(z, ctx.roles) / ctx.offsets_scale
         if config.agent_features == "deviation":
-            return with_demo_deviation(view, ctx["demo_agent_views"], demo_idx, t)
+            return with_demo_deviation(view, ctx.demo_agent_views, demo_idx, t)
         return view
 
     def base_action(ctx, z, t, demo_idx):
         if base_kind == "vinn":
-            return base_lib.knn_lwr(z, ctx["keys"], ctx["values"], config.knn_k)
+            return base_lib.knn_lwr(z, ctx.keys, ctx.values, config.knn_k)
         if base_kind == "openloop":
             return base_lib.openloop_action(demo_actions[demo_idx], t)
-        return model.apply(ctx["bc"], z, method=BCPolicy.act_from_features)
+        return model.apply(ctx.bc, z, method=BCPolicy.act_from_features)
 
     def rollout(ctx, actor_params, placements, rng, with_frames=False, learner=None):
         """P episodes in parallel -> dict of z [P,T+1,D], a_b [P,T+1,A], a_r [P,T,A], success [P],
@@ -310,8 +320,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         """
         n = placements.shape[0]
         states = jax.vmap(env_fns.reset, in_axes=(None, 0))(jax.random.PRNGKey(0), placements)
-        z0 = encode(ctx["bc"], jax.vmap(env_fns.obs)(states))
-        demo_idx = jax.vmap(lambda z: base_lib.nearest_demo(z, ctx["demo_feats"]))(z0)
+        z0 = encode(ctx.bc, jax.vmap(env_fns.obs)(states))
+        demo_idx = jax.vmap(lambda z: base_lib.nearest_demo(z, ctx.demo_feats))(z0)
         bases = jax.vmap(base_action, in_axes=(None, 0, None, 0))
 
         def step(carry, t):
@@ -327,7 +337,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                 a_r, a = ddpg.act(dcfg, actor, agent_view(ctx, z, t, demo_idx), a_b, mask,
                                   eps=None if rng is None else eps)
             states = jax.vmap(env_fns.step)(states, a)
-            z_next = encode(ctx["bc"], jax.vmap(env_fns.obs)(states))
+            z_next = encode(ctx.bc, jax.vmap(env_fns.obs)(states))
             dense = jax.vmap(env_fns.dense_reward)(states)
             if learner is not None:
                 agent = learner[1](agent, t)
@@ -354,8 +364,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     def episode_rewards(ctx, ep):
         if config.reward == "oracle":
             return ep["dense"]
-        view = make_ot_view(config, ctx.get("roles"))
-        demo_view = view(ctx["demo_feats"])
+        view = make_ot_view(config, ctx.roles)
+        demo_view = view(ctx.demo_feats)
         frame_rewards, _ = jax.vmap(lambda z: ot_rewards(view(z), demo_view, cost=config.ot_cost))(ep["z"])
         return frame_rewards[:, 1:]  # the action at o_t is credited with o_{t+1}'s reward
 

@@ -64,7 +64,7 @@ def test_keypoint_encoder_sets_the_feature_width(peg_env, peg_demos):
     program = make_train(fns, common.as_train_demos(peg_demos), cfg)
     bc = jax.eval_shape(program.pretrain, jax.random.PRNGKey(0))[0]
     carry, ctx = jax.eval_shape(program.init, jax.random.PRNGKey(0), bc)
-    assert ctx["demo_feats"].shape[-1] == 64
+    assert ctx.demo_feats.shape[-1] == 64
     first = lambda p: jax.tree.leaves(p["params"]["Dense_0"])[-1].shape[0]
     assert first(carry.agent.actor) == 64 + 12 * 3  # tiles 100 x 64/512 -> 12
     with pytest.raises(ConfigError, match="valid: dense, keypoints"):
@@ -97,7 +97,7 @@ def test_deviation_view_doubles_the_agent_input(peg_env, peg_demos):
     bc = jax.eval_shape(program.pretrain, jax.random.PRNGKey(0))[0]
     carry, ctx = jax.eval_shape(program.init, jax.random.PRNGKey(0), bc)
     assert carry.replay.feats.shape[-1] == 128
-    assert ctx["demo_agent_views"].shape == (peg_demos.actions.shape[0], peg_demos.actions.shape[1] + 1, 64)
+    assert ctx.demo_agent_views.shape == (peg_demos.actions.shape[0], peg_demos.actions.shape[1] + 1, 64)
     ep = jax.eval_shape(program.rollout, ctx, carry.agent.actor, jnp.zeros((2, 2)), jax.random.PRNGKey(1))
     assert ep["demo_idx"].shape == (2,) and ep["a_r"].shape == (2, 20, 3)
 

@@ -274,7 +274,7 @@ def bench_round(quick: bool) -> dict:
     reps = 2 if quick else 5
     bc = jax.jit(program.pretrain)(jax.random.PRNGKey(0))[0]
     carry, ctx = jax.jit(program.init)(jax.random.PRNGKey(1), bc)
-    D = ctx["demo_feats"].shape[-1]  # z, what the OT reward's view reads
+    D = ctx.demo_feats.shape[-1]  # z, what the OT reward's view reads
     F = carry.replay.feats.shape[-1]  # what the actor and critic see (2D with the deviation view)
     dcfg = scale_action_tiles(cfg.ddpg, F)  # as make_train does
     placements = env.sample_placements(jax.random.PRNGKey(2), P)
@@ -293,8 +293,8 @@ def bench_round(quick: bool) -> dict:
     res["ms"]["encode P x (T+1) frames (inside the rollout)"] = _per(
         timed(lambda: jax.block_until_ready(enc(frames)), reps), 1)
     feats = jax.random.normal(jax.random.PRNGKey(3), (P, T + 1, D))
-    view = make_ot_view(cfg, ctx.get("roles"))  # as the training round does
-    ot = jax.jit(jax.vmap(lambda z: ot_rewards(view(z), view(ctx["demo_feats"]), cost=cfg.ot_cost)[0]))
+    view = make_ot_view(cfg, ctx.roles)  # as the training round does
+    ot = jax.jit(jax.vmap(lambda z: ot_rewards(view(z), view(ctx.demo_feats), cost=cfg.ot_cost)[0]))
     jax.block_until_ready(ot(feats))
     res["ms"]["OT rewards, P episodes"] = _per(timed(lambda: jax.block_until_ready(ot(feats)), reps), 1)
     agent_feats = jax.random.normal(jax.random.PRNGKey(5), (P, T + 1, F))
