@@ -1,13 +1,14 @@
 """FISH as one program: `make_train(env_fns, demos, config) -> train(rng)`.
 
 Phase 1 pretrains encoder + BC head on the demos and encodes the demo frames once.
-Phase 2 runs rounds: P placements rolled out in parallel for one episode (base action
-+ residual offset + exploration noise), each frame encoded once by the frozen encoder,
-OT rewards per episode against the demo features (or the privileged dense reward),
-whole episodes into the replay (the actor and critic see z or, with `agent_features`,
-a view of it read off the demos), then the updates that keep one update per
-`frames_per_update` frames after the seed frames.  Deterministic evaluation on the
-fixed placements, all in parallel, every `eval_every` rounds.
+Phase 2 runs rounds, each collect -> relabel -> learn: `collect` rolls out P placements in
+parallel for one episode (base action + residual offset + exploration noise), each frame
+encoded once by the frozen encoder; `relabel` gives the OT rewards per episode against the
+demo features (or the privileged dense reward) and the agent's views of its frames (z or,
+with `agent_features`, a view of it read off the demos) for the replay of whole episodes;
+`learn` runs the updates that keep one update per `frames_per_update` frames after the
+seed frames (schedule="interleaved": `interleaved_round`, the updates inside the episode).
+Deterministic evaluation on the fixed placements, all in parallel, every `eval_every` rounds.
 
 fish_jax never imports envs: the environment comes in as `EnvFns`, pure functions.
 Diagnostics are adapters over `EnvFns` and `Demos` (experiments/diagnostics): the
@@ -310,56 +311,59 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
             return base_lib.openloop_action(demo_actions[demo_idx], t)
         return model.apply(ctx.bc, z, method=BCPolicy.act_from_features)
 
-    def rollout(ctx, actor_params, placements, rng, with_frames=False, learner=None):
-        """P episodes in parallel -> dict of z [P,T+1,D], a_b [P,T+1,A], a_r [P,T,A], success [P],
-        final_state (env states), ...
+    bases = jax.vmap(base_action, in_axes=(None, 0, None, 0))
 
-        `learner` = (state, learn_step) runs state = learn_step(state, t) after every env
-        step and acts with the latest actor, state[0].actor (the interleaved schedule); the
-        final state is returned under "agent".
-        """
-        n = placements.shape[0]
+    # An episode in three pieces, so that the interleaved round can update between env steps.
+    def episode_start(ctx, placements, rng):
+        """-> the env step's carry (env states, z, key, AR(1) noise) and each episode's nearest demo."""
         states = jax.vmap(env_fns.reset, in_axes=(None, 0))(jax.random.PRNGKey(0), placements)
         z0 = encode(ctx.bc, jax.vmap(env_fns.obs)(states))
         demo_idx = jax.vmap(lambda z: base_lib.nearest_demo(z, ctx.demo_feats))(z0)
-        bases = jax.vmap(base_action, in_axes=(None, 0, None, 0))
-
-        def step(carry, t):
-            states, z, key, agent, eps = carry
-            key, k = jax.random.split(key)
-            a_b = bases(ctx, z, t, demo_idx)
-            actor = actor_params if learner is None else agent[0].actor
-            if rng is not None:
-                eps = ddpg.correlated_noise(k, eps, dcfg.noise_corr)
-            if actor is None:
-                a_r, a = jnp.zeros_like(a_b), a_b
-            else:
-                a_r, a = ddpg.act(dcfg, actor, agent_view(ctx, z, t, demo_idx), a_b, mask,
-                                  eps=None if rng is None else eps)
-            states = jax.vmap(env_fns.step)(states, a)
-            z_next = encode(ctx.bc, jax.vmap(env_fns.obs)(states))
-            dense = jax.vmap(env_fns.dense_reward)(states)
-            if learner is not None:
-                agent = learner[1](agent, t)
-            return (states, z_next, key, agent, eps), (z, a_b, a_r, dense,
-                                                       jax.vmap(env_fns.obs)(states) if with_frames else None)
-
         key = jax.random.PRNGKey(0) if rng is None else rng
-        obs0 = jax.vmap(env_fns.obs)(states) if with_frames else None
-        agent0 = None if learner is None else learner[0]
-        # the AR(1) noise's start (unused by the deterministic policy, rng=None)
+        # the noise's start (unused by the deterministic policy, rng=None)
+        n = placements.shape[0]
         eps0 = jnp.zeros((n, A)) if rng is None else jax.random.normal(jax.random.fold_in(key, T), (n, A))
-        (states, z_last, _, agent, _), (zs, a_bs, a_rs, dense, obs) = jax.lax.scan(
-            step, (states, z0, key, agent0, eps0), jnp.arange(T))
+        return (states, z0, key, eps0), demo_idx
+
+    def env_step(ctx, demo_idx, actor_params, explore, with_frames, carry, t):
+        """Act at step t (base action + residual, with exploration noise if `explore`; the base alone
+        if actor_params is None) and step the envs -> (carry, (z, a_b, a_r, dense, frames | None))."""
+        states, z, key, eps = carry
+        key, k = jax.random.split(key)
+        a_b = bases(ctx, z, t, demo_idx)
+        if explore:
+            eps = ddpg.correlated_noise(k, eps, dcfg.noise_corr)
+        if actor_params is None:
+            a_r, a = jnp.zeros_like(a_b), a_b
+        else:
+            a_r, a = ddpg.act(dcfg, actor_params, agent_view(ctx, z, t, demo_idx), a_b, mask,
+                              eps=eps if explore else None)
+        states = jax.vmap(env_fns.step)(states, a)
+        z_next = encode(ctx.bc, jax.vmap(env_fns.obs)(states))
+        dense = jax.vmap(env_fns.dense_reward)(states)
+        return (states, z_next, key, eps), (z, a_b, a_r, dense, jax.vmap(env_fns.obs)(states) if with_frames else None)
+
+    def episode_end(ctx, demo_idx, carry, steps, frames0=None):
+        """The scanned steps [T, P, ...] -> the episode dict (per episode, z and a_b with the last frame's)."""
+        states, z_last = carry[0], carry[1]
+        zs, a_bs, a_rs, dense, frames = steps
         a_b_last = bases(ctx, z_last, jnp.asarray(T), demo_idx)
         tr = lambda x: jnp.swapaxes(x, 0, 1)
         with_last = lambda xs, last: jnp.concatenate([tr(xs), last[:, None]], 1)
-        frames = jnp.concatenate([obs0[:, None], tr(obs)], 1) if with_frames else None
-        return {"z": with_last(zs, z_last),
-                "a_b": with_last(a_bs, a_b_last), "a_r": tr(a_rs), "dense": tr(dense),
-                "success": jax.vmap(env_fns.success)(states).astype(jnp.float32), "final_state": states,
-                "demo_idx": demo_idx,
-                **({"frames": frames} if with_frames else {}), **({"agent": agent} if learner is not None else {})}
+        ep = {"z": with_last(zs, z_last), "a_b": with_last(a_bs, a_b_last), "a_r": tr(a_rs), "dense": tr(dense),
+              "success": jax.vmap(env_fns.success)(states).astype(jnp.float32), "final_state": states,
+              "demo_idx": demo_idx}
+        return ep if frames0 is None else {**ep, "frames": jnp.concatenate([frames0[:, None], tr(frames)], 1)}
+
+    def rollout(ctx, actor_params, placements, rng, with_frames=False):
+        """P episodes in parallel -> dict of z [P,T+1,D], a_b [P,T+1,A], a_r [P,T,A], dense [P,T],
+        success [P], final_state (env states), demo_idx [P] (and frames [P,T+1,...])."""
+        carry, demo_idx = episode_start(ctx, placements, rng)
+        frames0 = jax.vmap(env_fns.obs)(carry[0]) if with_frames else None
+        carry, steps = jax.lax.scan(
+            lambda c, t: env_step(ctx, demo_idx, actor_params, rng is not None, with_frames, c, t),
+            carry, jnp.arange(T))
+        return episode_end(ctx, demo_idx, carry, steps, frames0)
 
     def episode_rewards(ctx, ep):
         if config.reward == "oracle":
@@ -389,64 +393,98 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         target = lambda frames: jnp.maximum((frames - config.seed_frames) // config.frames_per_update, 0)
         return jnp.clip(target((r + 1) * P * T) - target(r * P * T), 0, updates_per_round)
 
+    def gated_update(agent, slot, allowed, replay, scale, keys):
+        """Update slot `slot` of a round -> (agent, critic loss | NaN).  Slots run in order; the first
+        `updates_per_round - allowed` are the ones that fall before the seed frames (slot and
+        allowed unbatched under vmap over seeds, so this stays a real branch)."""
+        def do(a):
+            ka, kb = jax.random.split(keys[slot])
+            batch = replay_sample(replay, ka, dcfg.batch_size, dcfg.n_step, dcfg.gamma, scale)
+            a2, m = ddpg.update(dcfg, a, batch, mask, kb)
+            return a2, m["critic_loss"]
+
+        return jax.lax.cond(slot >= updates_per_round - allowed, do, lambda a: (a, jnp.nan), agent)
+
+    # -- phase 2: a round is collect -> relabel -> learn ------------------------------------
+    def collect(ctx, agent, placements, rng):
+        """P episodes in parallel with the agent's exploring actor -> the episode dict."""
+        return rollout(ctx, agent.actor, placements, rng)
+
+    def relabel(ctx, ep, c: Carry):
+        """-> the episode's rewards [P, T] (OT or oracle, unscaled), the reward scale (set from
+        round 0's returns) and the agent's views of its frames [P, T+1, F] for the replay."""
+        rewards = episode_rewards(ctx, ep)
+        scale = jnp.where(c.round == 0, auto_reward_scale(rewards.sum(-1), config.reward_scale_target),
+                          c.reward_scale)
+        views = agent_view(ctx, ep["z"], jnp.arange(T + 1)[None], ep["demo_idx"][:, None])
+        return rewards, scale, views
+
+    def learn(ctx, agent, replay, scale, round_index, keys):
+        """Round `round_index`'s gated DDPG updates -> (agent, critic losses [updates_per_round])."""
+        allowed = updates_allowed(round_index)
+        return jax.lax.scan(lambda a, slot: gated_update(a, slot, allowed, replay, scale, keys), agent,
+                            jnp.arange(updates_per_round))
+
     def one_round(ctx, c: Carry, r):
         # r (the round index) comes unbatched from the scan, so under vmap over seeds the
         # per-update gate and the evaluation gate stay real branches, not selects.
         rng, k_place, k_roll, k_upd = round_keys(c.rng)
         placements = env_fns.sample_placements(k_place, P)
-        allowed = updates_allowed(r)
-        upd_keys = jax.random.split(k_upd, updates_per_round)
-
-        def gated_update(agent, slot, replay, scale):
-            # Update slots run in order; the first `updates_per_round - allowed` of a round
-            # are the ones that fall before the seed frames.  slot and allowed are unbatched.
-            def do(a):
-                ka, kb = jax.random.split(upd_keys[slot])
-                batch = replay_sample(replay, ka, dcfg.batch_size, dcfg.n_step, dcfg.gamma, scale)
-                a2, m = ddpg.update(dcfg, a, batch, mask, kb)
-                return a2, m["critic_loss"]
-
-            return jax.lax.cond(slot >= updates_per_round - allowed, do, lambda a: (a, jnp.nan), agent)
-
-        if config.schedule == "interleaved":
-            per_step = -(-P // config.frames_per_update)
-
-            def learn_step(learner, t):
-                # the slots due once step t's P frames are in: floor((t+1) P / fpu) in all
-                first, last = (t * P) // config.frames_per_update, ((t + 1) * P) // config.frames_per_update
-
-                def one(lr, j):
-                    agent, losses = lr
-                    slot = first + j
-
-                    def run(a):
-                        a, loss = gated_update(a, slot, c.replay, c.reward_scale)
-                        return a, losses.at[slot].set(loss)
-
-                    return jax.lax.cond(slot < last, run, lambda a: (a, losses), agent), None
-
-                return jax.lax.scan(one, learner, jnp.arange(per_step))[0]
-
-            ep = rollout(ctx, c.agent.actor, placements, k_roll,
-                         learner=((c.agent, jnp.full(updates_per_round, jnp.nan)), learn_step))
-            agent, losses = ep.pop("agent")
-        else:
-            ep = rollout(ctx, c.agent.actor, placements, k_roll)
-        rewards = episode_rewards(ctx, ep)
-        returns = rewards.sum(-1)
-        scale = jnp.where(c.round == 0, auto_reward_scale(returns, config.reward_scale_target), c.reward_scale)
-        views = agent_view(ctx, ep["z"], jnp.arange(T + 1)[None], ep["demo_idx"][:, None])
+        ep = collect(ctx, c.agent, placements, k_roll)
+        rewards, scale, views = relabel(ctx, ep, c)
         replay = replay_add(c.replay, views, ep["a_b"], ep["a_r"], rewards)
+        agent, losses = learn(ctx, c.agent, replay, scale, r, jax.random.split(k_upd, updates_per_round))
+        return end_round(ctx, c, r, rng, ep, rewards, scale, replay, agent, losses)
+
+    def interleaved_round(ctx, c: Carry, r):
+        """The interleaved schedule: the update slots due once an env step's P frames are in run
+        right after it, sampling the replay as the round found it, and the latest actor acts."""
+        rng, k_place, k_roll, k_upd = round_keys(c.rng)
+        placements = env_fns.sample_placements(k_place, P)
+        keys = jax.random.split(k_upd, updates_per_round)
+        allowed = updates_allowed(r)
+        per_step = -(-P // config.frames_per_update)
+
+        def updates_due(agent, losses, t):
+            # slots [first, last): floor((t+1) P / fpu) in all once step t is done
+            first, last = (t * P) // config.frames_per_update, ((t + 1) * P) // config.frames_per_update
+
+            def one(lr, j):
+                agent, losses = lr
+                slot = first + j
+
+                def run(a):
+                    a, loss = gated_update(a, slot, allowed, c.replay, c.reward_scale, keys)
+                    return a, losses.at[slot].set(loss)
+
+                return jax.lax.cond(slot < last, run, lambda a: (a, losses), agent), None
+
+            return jax.lax.scan(one, (agent, losses), jnp.arange(per_step))[0]
+
+        def step(carry, t):
+            env_carry, agent, losses = carry
+            env_carry, out = env_step(ctx, demo_idx, agent.actor, True, False, env_carry, t)
+            agent, losses = updates_due(agent, losses, t)
+            return (env_carry, agent, losses), out
+
+        env_carry, demo_idx = episode_start(ctx, placements, k_roll)
+        (env_carry, agent, losses), steps = jax.lax.scan(
+            step, (env_carry, c.agent, jnp.full(updates_per_round, jnp.nan)), jnp.arange(T))
+        ep = episode_end(ctx, demo_idx, env_carry, steps)
+        rewards, scale, views = relabel(ctx, ep, c)
+        replay = replay_add(c.replay, views, ep["a_b"], ep["a_r"], rewards)
+        return end_round(ctx, c, r, rng, ep, rewards, scale, replay, agent, losses)
+
+    def end_round(ctx, c: Carry, r, rng, ep, rewards, scale, replay, agent, losses):
+        """The evaluation every `eval_every` rounds, the round's metrics and the next carry."""
+        returns = rewards.sum(-1)
         frames = c.frames + P * T
-        if config.schedule == "rounds":
-            agent, losses = jax.lax.scan(lambda a, slot: gated_update(a, slot, replay, scale), c.agent,
-                                         jnp.arange(updates_per_round))
-        do_eval = (r + 1) % config.eval_every == 0
-        ev = jax.lax.cond(do_eval, lambda: evaluate(ctx, agent.actor, eval_placements),
+        updates = c.updates + updates_allowed(r)
+        ev = jax.lax.cond((r + 1) % config.eval_every == 0, lambda: evaluate(ctx, agent.actor, eval_placements),
                           lambda: jax.tree.map(lambda x: jnp.full_like(x, jnp.nan),
                                                jax.eval_shape(evaluate, ctx, agent.actor, eval_placements)))
         metrics = {"frames": frames,
-                   "updates": c.updates + allowed, "episode_return": returns.mean(),
+                   "updates": updates, "episode_return": returns.mean(),
                    "reward_scale": scale, "train_success": ep["success"].mean(),
                    "train_final_dense": ep["dense"][:, -1].mean(),
                    "mean_abs_offset": jnp.sum(jnp.abs(ep["a_r"]) * mask) / (P * T * jnp.maximum(mask.sum(), 1)),
@@ -458,11 +496,13 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                                   & jnp.isfinite(ep["a_r"]).all()
                                   & jax.tree.reduce(lambda a, b: a & jnp.isfinite(b).all(),
                                                     agent.actor, jnp.asarray(True)))}
-        return Carry(rng, agent, replay, scale, frames, c.updates + allowed, c.round + 1), metrics
+        return Carry(rng, agent, replay, scale, frames, updates, c.round + 1), metrics
+
+    round_fn = interleaved_round if config.schedule == "interleaved" else one_round
 
     def rounds(carry, ctx, n: int, start=0):
         """n rounds from round index `start` (keep `start` unbatched when vmapping over seeds)."""
-        return jax.lax.scan(lambda c, r: one_round(ctx, c, r), carry, start + jnp.arange(n))
+        return jax.lax.scan(lambda c, r: round_fn(ctx, c, r), carry, start + jnp.arange(n))
 
     def train(rng):
         k_bc, k_rl = jax.random.split(rng)
@@ -472,6 +512,4 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         carry, metrics = rounds(carry, ctx, config.rounds)
         return carry, {"bc_losses": bc_losses, "base_eval_success": base_eval["success"], "rounds": metrics}
 
-    return Program(pretrain, init, rounds, evaluate, train,
-                   lambda ctx, actor, placements, rng, with_frames=False: rollout(ctx, actor, placements, rng, with_frames),
-                   episode_rewards)
+    return Program(pretrain, init, rounds, evaluate, train, rollout, episode_rewards)
