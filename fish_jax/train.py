@@ -65,8 +65,8 @@ def needs_roles(config: "TrainConfig") -> bool:
 
 
 def round_keys(rng):
-    """A round's keys (next carry key, placements, rollout, updates): one_round and the
-    first round's placements read in `init` split them alike."""
+    """A round's keys (next carry key, placements, rollout, updates): the round functions
+    and the first round's placements read in `init` split them alike."""
     return jax.random.split(rng, 4)
 
 
@@ -395,8 +395,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
 
     def gated_update(agent, slot, allowed, replay, scale, keys):
         """Update slot `slot` of a round -> (agent, critic loss | NaN).  Slots run in order; the first
-        `updates_per_round - allowed` are the ones that fall before the seed frames (slot and
-        allowed unbatched under vmap over seeds, so this stays a real branch)."""
+        `updates_per_round - allowed` are the ones that fall before the seed frames."""
         def do(a):
             ka, kb = jax.random.split(keys[slot])
             batch = replay_sample(replay, ka, dcfg.batch_size, dcfg.n_step, dcfg.gamma, scale)
@@ -426,8 +425,6 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                             jnp.arange(updates_per_round))
 
     def one_round(ctx, c: Carry, r):
-        # r (the round index) comes unbatched from the scan, so under vmap over seeds the
-        # per-update gate and the evaluation gate stay real branches, not selects.
         rng, k_place, k_roll, k_upd = round_keys(c.rng)
         placements = env_fns.sample_placements(k_place, P)
         ep = collect(ctx, c.agent, placements, k_roll)
@@ -461,13 +458,14 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
 
             return jax.lax.scan(one, (agent, losses), jnp.arange(per_step))[0]
 
+        env_carry, demo_idx = episode_start(ctx, placements, k_roll)
+
         def step(carry, t):
             env_carry, agent, losses = carry
             env_carry, out = env_step(ctx, demo_idx, agent.actor, True, False, env_carry, t)
             agent, losses = updates_due(agent, losses, t)
             return (env_carry, agent, losses), out
 
-        env_carry, demo_idx = episode_start(ctx, placements, k_roll)
         (env_carry, agent, losses), steps = jax.lax.scan(
             step, (env_carry, c.agent, jnp.full(updates_per_round, jnp.nan)), jnp.arange(T))
         ep = episode_end(ctx, demo_idx, env_carry, steps)
@@ -501,7 +499,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     round_fn = interleaved_round if config.schedule == "interleaved" else one_round
 
     def rounds(carry, ctx, n: int, start=0):
-        """n rounds from round index `start` (keep `start` unbatched when vmapping over seeds)."""
+        """n rounds from round index `start`.  Keep `start` unbatched when vmapping over seeds: the
+        round index then is too, and the update and evaluation gates stay real branches, not selects."""
         return jax.lax.scan(lambda c, r: round_fn(ctx, c, r), carry, start + jnp.arange(n))
 
     def train(rng):
