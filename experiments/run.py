@@ -10,7 +10,7 @@ import os
 import shutil
 import sys
 
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", ".jax_cache"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".jax_cache")))
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 METHODS = {"fish": "FISH: base policy + residual learned online with OT rewards (the default)",

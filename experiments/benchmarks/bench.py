@@ -15,7 +15,7 @@ import sys
 import time
 
 os.environ.setdefault("MUJOCO_GL", "egl")
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache")))
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402

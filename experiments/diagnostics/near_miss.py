@@ -30,7 +30,7 @@ from __future__ import annotations
 import argparse
 import os
 
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache")))
 
 RADII_CM = (0.0, 0.5, 1.0, 1.5, 1.8, 2.1, 2.4, 2.7, 3.0, 4.0)
 NEAR_MISS_CM = 2.5

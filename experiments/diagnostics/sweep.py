@@ -17,7 +17,7 @@ import os
 import time
 from types import SimpleNamespace
 
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache"))
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache")))
 
 VALIDATION_SEED = 2027
 VALIDATION_SEEDS = "100,101"  # training seeds disjoint from the reported ones (0..4)
