@@ -15,8 +15,7 @@ from envs import Env
 from fish_jax import base as base_lib
 from fish_jax.bc import BCPolicy
 from fish_jax.ot import ot_rewards
-from fish_jax.relational import keypoint_roles
-from fish_jax.train import TrainConfig, bc_policy, make_ot_view, needs_roles
+from fish_jax.train import TrainConfig, bc_policy, make_ot_view, roles_for
 
 
 def spearman(a, b) -> float:
@@ -43,7 +42,7 @@ def make_reward_check(env: Env, demo_pixels, demo_actions, config: TrainConfig, 
         placements = env.sample_placements(kp, n_placements)
         # keypoint roles as in training: the demos and first frames at other placements (these)
         first = jax.vmap(lambda p: enc(env.reset(jax.random.PRNGKey(0), p).obs[None])[0])(placements)
-        view = make_ot_view(config, keypoint_roles(demo_feats, first) if needs_roles(config) else None)
+        view = make_ot_view(config, roles_for(config, demo_feats, first))
         demo_view = view(demo_feats)
         offsets = jax.random.uniform(ko, (n_placements, n_perturbed, env.action_size), minval=-1, maxval=1)
         offsets = offsets * mask * offset_scale * jnp.linspace(0.3, 1.0, n_perturbed)[None, :, None]

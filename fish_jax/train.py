@@ -59,9 +59,12 @@ def make_ot_view(config: "TrainConfig", roles=None) -> Callable:
     return lambda z: z
 
 
-def needs_roles(config: "TrainConfig") -> bool:
-    """Whether `config`'s OT reward or agent view reads keypoint roles."""
-    return config.ot_features == "relational" or config.agent_features in ("relational", "deviation")
+def roles_for(config: "TrainConfig", demo_feats, first_feats) -> KeypointRoles | None:
+    """The keypoint roles `config`'s OT reward or agent view reads (fish_jax.relational,
+    from demo features [N, T+1, D] and first frames at other placements [E, D]), else None."""
+    if config.ot_features == "relational" or config.agent_features in ("relational", "deviation"):
+        return keypoint_roles(demo_feats, first_feats)
+    return None
 
 
 def round_keys(rng):
@@ -285,9 +288,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     def make_context(bc_params, k_run):
         demo_feats = encode(bc_params, demo_pixels)  # [N, T+1, D]
         keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
-        roles = offsets_scale = demo_agent_views = None
-        if needs_roles(config):  # read once, not per step
-            roles = keypoint_roles(demo_feats, first_round_feats(bc_params, k_run))
+        roles = roles_for(config, demo_feats, first_round_feats(bc_params, k_run))  # once, not per step
+        offsets_scale = demo_agent_views = None
         if config.agent_features in ("relational", "deviation"):
             offsets_scale = robot_offsets_scale(demo_feats, roles)
             if config.agent_features == "deviation":

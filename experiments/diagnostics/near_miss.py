@@ -74,9 +74,8 @@ def main(argv=None):
     from experiments import common, pipeline
     from fish_jax.bc import BCPolicy
     from fish_jax.ot import ot_rewards
-    from fish_jax.relational import keypoint_roles
     from fish_jax.recipes import make_config
-    from fish_jax.train import bc_policy, make_ot_view, make_train, needs_roles
+    from fish_jax.train import bc_policy, make_ot_view, make_train, roles_for
 
     p = argparse.ArgumentParser(prog="python -m experiments.diagnostics.near_miss", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -113,7 +112,7 @@ def main(argv=None):
     demo_state = jnp.asarray(demo_state_features(env, demos))
 
     relative_t = np.array([2, 5, 6, 7])  # tip height, tip - cup offset (decimetres), t / T
-    roles = keypoint_roles(demo_z, z[:, 0, 0]) if needs_roles(cfg) else None  # first frames of these rollouts
+    roles = roles_for(cfg, demo_z, z[:, 0, 0])  # first frames: these rollouts'
     views = {"pixels": (make_ot_view(cfg, roles), z, demo_z),
              # docs/ot-features.md: phase 2 with these as the OT features reached 1.00 on validation,
              "state, relative": (lambda f: f[..., relative_t], state, demo_state),
