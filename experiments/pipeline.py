@@ -16,7 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from experiments import common, plots
-from experiments.reward_check import make_reward_check, plot as plot_reward_check, summarize
+from experiments.reward_check import (N_PERTURBED, N_PLACEMENTS, make_reward_check, plot as plot_reward_check,
+                                      rollouts_per_check, summarize)
 from experiments.diagnostics.state import state_overrides
 from fish_jax.recipes import make_config
 from fish_jax.train import TrainConfig, make_train
@@ -250,12 +251,12 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
 def reward_check(args, env, demos, cfg, bc_params, keys, out):
     """The OT-reward check for every seed's encoder; saved as reward_check.json/png in `out`."""
     t0 = time.time()
-    _progress(f"reward check: compiling the expert's, the base's and 6 perturbed rollouts on 8 placements "
-              f"x {len(keys)} seed(s) ...")
+    _progress(f"reward check: compiling the expert's, the base's and {N_PERTURBED} perturbed rollouts on "
+              f"{N_PLACEMENTS} placements x {len(keys)} seed(s) ...")
     check = jax.jit(jax.vmap(make_reward_check(env, demos.pixels, demos.actions, cfg)))
     seed_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys)
     check = check.lower(bc_params, seed_keys).compile()
-    _progress(f"reward check: running {8 * 8 * len(keys)} rollouts (compiled in {time.time() - t0:.0f} s) ...")
+    _progress(f"reward check: running {rollouts_per_check() * len(keys)} rollouts (compiled in {time.time() - t0:.0f} s) ...")
     rc = jax.tree.map(np.asarray, check(bc_params, seed_keys))
     per_seed = [summarize(jax.tree.map(lambda x: x[i], rc)) for i in range(len(keys))]
     summary = {"per_seed": per_seed,

@@ -24,8 +24,16 @@ def spearman(a, b) -> float:
     return float(np.corrcoef(ra, rb)[0, 1])
 
 
-def make_reward_check(env: Env, demo_pixels, demo_actions, config: TrainConfig, *, n_placements: int = 8,
-                      n_perturbed: int = 6, offset_scale: float = 0.2):
+N_PLACEMENTS, N_PERTURBED = 8, 6  # placements per check; perturbed base rollouts per placement
+
+
+def rollouts_per_check(n_placements: int = N_PLACEMENTS, n_perturbed: int = N_PERTURBED) -> int:
+    """Rollouts one check runs: the expert's, the base's and the perturbed ones, per placement."""
+    return n_placements * (2 + n_perturbed)
+
+
+def make_reward_check(env: Env, demo_pixels, demo_actions, config: TrainConfig, *, n_placements: int = N_PLACEMENTS,
+                      n_perturbed: int = N_PERTURBED, offset_scale: float = 0.2):
     """Returns check(bc_params, rng) -> dict of arrays (one jitted program; vmappable over params).
     `config` gives the BC model (`bc_policy`), the VINN base's k and the OT reward's view and cost."""
     model = bc_policy(config, env.action_size)
