@@ -8,11 +8,14 @@ export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
 
 .PHONY: install run test test-all bench bench-e2e clean
 
+# pip's own chatter (and a machine's index warnings) go to a log; its tail is shown if it fails.
 $(STAMP): pyproject.toml
-	$(PY) -m venv $(VENV)
-	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e ".[test]"
-	touch $(STAMP)
+	@echo "make: installing the pinned packages into $(VENV) (first use, a few minutes; log: $(VENV)/install.log)"
+	@$(PY) -m venv $(VENV)
+	@{ $(BIN)/pip install --upgrade pip && $(BIN)/pip install -e ".[test]"; } > $(VENV)/install.log 2>&1 \
+	  || { tail -n 40 $(VENV)/install.log; echo "make: the install failed; its log: $(VENV)/install.log"; exit 1; }
+	@touch $(STAMP)
+	@echo "make: installed"
 
 install: $(STAMP)
 

@@ -137,3 +137,21 @@ def bootstrap_ci(values, n_boot: int = 10000, seed: int = 0):
     rng = np.random.default_rng(seed)
     means = v[rng.integers(0, len(v), (n_boot, len(v)))].mean(1)
     return float(v.mean()), float(np.percentile(means, 2.5)), float(np.percentile(means, 97.5))
+
+
+def machine() -> dict:
+    """What a run's floats depend on beyond its config: the CPU model and the library
+    versions (XLA:CPU compiles for the processor it runs on; README, "What reproduces")."""
+    import platform
+
+    import jaxlib
+    import mujoco
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next(l.split(":", 1)[1].strip() for l in f if l.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    return {"cpu": cpu, "cores": os.cpu_count(), "jax": jax.__version__, "jaxlib": jaxlib.__version__,
+            "mujoco": mujoco.__version__}
+

@@ -397,7 +397,7 @@ def run_experiment(args, env, demos, eval_placements):
                "success_per_seed": per_seed.tolist(), "success_mean": mean, "success_ci95": [lo, hi],
                "success_per_placement": ev["success"].mean(0).tolist(),
                "reward_check": {k: rc_summary[k] for k in ("pairwise_accuracy_mean", "spearman_mean")},
-               "timing_s": timing}
+               "timing_s": timing, "machine": common.machine()}
     name = "metrics" if eval_placements is None else "metrics_" + os.path.splitext(os.path.basename(args.eval_placements))[0]
     with open(os.path.join(out, name + ".json"), "w") as f:
         json.dump(results, f, indent=2)

@@ -144,12 +144,13 @@ def listing() -> str:
     import envs
     from envs.tasks import REGISTRY
     from fish_jax.recipes import RECIPE_DOCS
-    def first_line(cls):  # the class's own docstring, else its module's (a dataclass makes one up)
+    def first_sentence(cls):  # the class's own docstring, else its module's (a dataclass makes one up)
         doc = cls.__doc__ or ""
         if doc.startswith(cls.__name__ + "("):
             doc = sys.modules[cls.__module__].__doc__ or ""
-        return doc.strip().splitlines()[0] if doc.strip() else ""
-    lines = ["tasks:"] + [f"  {name:22s} {first_line(REGISTRY[name])}" for name in envs.TASKS]
+        paragraph = " ".join(doc.strip().split("\n\n")[0].split())
+        return paragraph.split(". ")[0].rstrip(".") + "." if paragraph else ""  # its first sentence
+    lines = ["tasks:"] + [f"  {name:22s} {first_sentence(REGISTRY[name])}" for name in envs.TASKS]
     lines += ["methods:"] + [f"  {name:22s} {doc}" for name, doc in METHODS.items()]
     lines += ["recipes:"] + [f"  {name:22s} {doc}" for name, doc in RECIPE_DOCS.items()]
     return "\n".join(lines)

@@ -21,3 +21,19 @@ def test_readme_api_example_runs():
     rounds = scope["config"].for_env(scope["env_fns"](scope["env"])).rounds
     assert np.asarray(metrics["rounds"]["eval_success"]).shape == (2, rounds)
     assert np.isfinite(np.asarray(metrics["rounds"]["episode_return"])).all()
+
+
+def _cli_output(argv, capsys, monkeypatch):
+    import pytest
+    from experiments.run import main
+    monkeypatch.setenv("COLUMNS", "88")  # the width the README's copy was printed at
+    with pytest.raises(SystemExit):
+        main(argv)
+    return capsys.readouterr().out.rstrip("\n")
+
+
+def test_readme_quotes_the_clis_list_and_help_as_they_are(capsys, monkeypatch):
+    text = open(README).read()
+    blocks = re.findall(r"```text\n(.*?)\n```", text, re.S)
+    assert _cli_output(["--list"], capsys, monkeypatch) in blocks, "README's --list block is stale"
+    assert _cli_output(["--help"], capsys, monkeypatch) in blocks, "README's --help block is stale"

@@ -43,6 +43,7 @@ def test_tiny_run_outputs(full_run):
     for ck in ("phase1", "latest", "final"):
         assert os.path.isdir(os.path.join(out, "checkpoints", ck))
     assert len(res["success_per_seed"]) == 2 and 0 <= res["success_mean"] <= 1
+    assert res["machine"]["cpu"] and res["machine"]["jax"]  # what the floats depend on beyond the config
     h = _history(out)
     assert len(h) == 3 and h[-1]["frames"] == [120, 120]
     assert [r["updates"][0] for r in h] == [0, 20, 40]  # one update per 2 frames after the 40 seed frames
