@@ -24,11 +24,11 @@ VALIDATION_SEEDS = "100,101"  # training seeds disjoint from the reported ones (
 MIN_DISTANCE = 0.02  # metres from every fixed evaluation placement
 
 
-def validation_placements(env, n=20):
+def validation_placements(env, n=20, generator_seed=VALIDATION_SEED):
     """n placements drawn uniformly from the task's region by a fixed generator, each at
     least MIN_DISTANCE from every fixed evaluation placement (rejection sampling)."""
     import numpy as np
-    rng = np.random.default_rng(VALIDATION_SEED)
+    rng = np.random.default_rng(generator_seed)
     low, high = env.task.placement_low, env.task.placement_high
     evals = np.asarray(env.eval_placements)
     out = []
@@ -39,6 +39,22 @@ def validation_placements(env, n=20):
             if len(out) == n:
                 return np.stack(out)
     raise ValueError(f"could not draw {n} placements {MIN_DISTANCE} m from every evaluation placement")
+
+
+DISTANCE_BANDS_CM = (0, 4, 6, 8, 12)
+
+
+def success_by_distance(placements, demo_placements, success):
+    """{"lo-hi": [mean success, count]} by each placement's distance from the nearest demo's
+    (any per-placement value in place of success)."""
+    import numpy as np
+    d = 100 * np.linalg.norm(placements[:, None] - demo_placements[None], axis=-1).min(1)
+    out = {}
+    for lo, hi in zip(DISTANCE_BANDS_CM[:-1], DISTANCE_BANDS_CM[1:]):
+        sel = (d >= lo) & (d < hi)
+        if sel.any():
+            out[f"{lo}-{hi}"] = [float(success[sel].mean()), int(sel.sum())]
+    return out
 
 
 def main(argv=None):
@@ -61,6 +77,9 @@ def main(argv=None):
                    help="state: privileged features in place of the encoder (no phase 1), to tell "
                         "an RL-loop limit from a perception limit (experiments.diagnostics.state)")
     p.add_argument("--image-size", type=int, default=84, help="pixels per side")
+    p.add_argument("--placements", type=int, default=20, help="validation placements (default: %(default)s)")
+    p.add_argument("--placement-seed", type=int, default=VALIDATION_SEED,
+                   help="their generator's seed (default: %(default)s)")
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
     p.add_argument("overrides", nargs="*", help="FIELD=VALUE, dotted for DDPG's fields (as experiments.run --set)")
     args = p.parse_args(argv)
@@ -74,7 +93,7 @@ def main(argv=None):
     except ValueError as e:
         p.error(str(e))
     fns, train_demos = common.train_inputs(env, demos, cfg)
-    fns = fns._replace(eval_placements=validation_placements(env))
+    fns = fns._replace(eval_placements=validation_placements(env, args.placements, args.placement_seed))
     program = make_train(fns, train_demos, cfg)
     cfg = cfg.for_env(fns)
     keys, k_bc, k_rl = common.seed_keys(seeds)
@@ -99,6 +118,10 @@ def main(argv=None):
     final = m["eval_success"][:, -1]
     last3 = m["eval_success"][:, -3:].mean()
     print(f"final val success {final.mean():.2f} per seed {final.tolist()}  mean of last 3 rounds {last3:.2f}")
+    by_distance = success_by_distance(np.asarray(fns.eval_placements), np.asarray(env.task.demo_placements),
+                                      m["eval_success_per_placement"][:, -1].mean(0))
+    print("final val success by distance from the nearest demo's placement: " +
+          ", ".join(f"{band} cm {v:.2f} ({n})" for band, (v, n) in by_distance.items()))
     if args.log:
         with open(args.log, "a") as f:
             f.write(json.dumps({"task": args.task, "recipe": args.recipe, "overrides": args.overrides, "reward": args.reward, "seeds": seeds,
@@ -108,7 +131,8 @@ def main(argv=None):
                                 "ot": {"features": cfg.ot_features, "cost": cfg.ot_cost, "dims": cfg.ot_dims},
                                 "agent": cfg.agent_features, "base": cfg.base,
                                 **({"image_size": env.image_size} if env.image_size != 84 else {}),
-                                "final": final.tolist(), "last3": float(last3),
+                                "placements": [args.placements, args.placement_seed],
+                                "final": final.tolist(), "last3": float(last3), "by_distance": by_distance,
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")
 
 

@@ -1,0 +1,22 @@
+"""The validation tools' by-distance summaries and fits (experiments.diagnostics.sweep, .roles)."""
+import numpy as np
+
+from experiments.diagnostics.roles import _fit_errors, _r2, parse_seeds
+from experiments.diagnostics.sweep import success_by_distance
+
+
+def test_success_by_distance_bands_by_the_nearest_demo():
+    demos = np.array([[0.0, 0.0], [0.1, 0.0]])
+    placements = np.array([[0.01, 0.0], [0.0, 0.05], [0.0, -0.07], [0.0, 0.09], [0.1, 0.02]])
+    out = success_by_distance(placements, demos, np.array([1.0, 1.0, 0.0, 0.0, 1.0]))
+    assert out == {"0-4": [1.0, 2], "4-6": [1.0, 1], "6-8": [0.0, 1], "8-12": [0.0, 1]}
+
+
+def test_fits_see_an_affine_map_and_not_a_still_point():
+    rng = np.random.default_rng(0)
+    x = rng.normal(size=(50, 2))
+    y = x @ np.array([[2.0, 0.5], [-1.0, 1.0]]) + 3.0
+    assert np.allclose(_fit_errors(x, y), 0, atol=1e-9) and abs(_r2(x, y) - 1) < 1e-9
+    assert _r2(x, np.ones((50, 2))) == 0.0  # a keypoint that never moves tracks nothing
+    assert _r2(x, rng.normal(size=(50, 2))) < 0.3
+    assert parse_seeds("100-103") == [100, 101, 102, 103] and parse_seeds("3,7") == [3, 7]
