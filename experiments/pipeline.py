@@ -7,6 +7,7 @@ import dataclasses
 import hashlib
 import json
 import os
+import shutil
 import sys
 import threading
 import time
@@ -81,8 +82,16 @@ def compile_ahead(jobs) -> None:
     threading.Thread(target=work, daemon=True).start()  # daemon: Ctrl-C need not wait for it
 
 
+def _progress_width() -> int:
+    """The progress line's width: the terminal's less one (a full line would wrap, and a
+    carriage return then redraws only its last row)."""
+    return max(shutil.get_terminal_size((151, 24)).columns - 1, 20)
+
+
 def _progress(msg):
-    sys.stderr.write("\r" + msg[:150].ljust(150))
+    """Redraw the progress line on stderr with `msg`; a message ending in a newline stays."""
+    width = _progress_width()
+    sys.stderr.write("\r" + msg.rstrip("\n")[:width].ljust(width) + ("\n" if msg.endswith("\n") else ""))
     sys.stderr.flush()
 
 
@@ -374,7 +383,7 @@ def run_experiment(args, env, demos, eval_placements):
         common.save_tree(latest, carry, {**meta, "round": json.dumps(done_rounds)})
         h = history[-1]
         ev = np.nanmean(h["eval_success"]) if not np.all(np.isnan(h["eval_success"])) else float("nan")
-        _progress(f"frames {int(h['frames'][0])}/{cfg.rounds * cfg.episode_frames}  "
+        _progress(f"phase 2: frames {int(h['frames'][0])}/{cfg.rounds * cfg.episode_frames}  "
                   f"{cfg.reward} return {np.mean(h['episode_return']):.3f}  offset {np.mean(h['mean_abs_offset']):.3f}  "
                   f"eval success {ev:.2f}  [{time.time() - t0:.0f} s]")
     timing["online"] = time.time() - t0 - compile_time
@@ -419,7 +428,7 @@ def run_experiment(args, env, demos, eval_placements):
     if not args.no_media:
         _progress("writing figures and GIFs ...")
         plots.write_all(out, history, placements, ev, env, name)
-        sys.stderr.write("\r" + " " * 150 + "\r")
+        sys.stderr.write("\r" + " " * _progress_width() + "\r")
     print(f"{args.method} on {args.task}: success {mean:.2f} (95% CI {lo:.2f}..{hi:.2f}) over "
           f"{len(seeds)} seeds x {len(placements)} placements")
     opened = [f for f in (f"{name}.json", "learning_curve.png", f"placements_{name}.png", "reward_check.png")

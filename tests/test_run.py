@@ -112,8 +112,31 @@ def test_eval_placements_file(full_run, tmp_path, cache):
 
 # What the CLI itself writes on a run (experiments/pipeline.py's progress lines and
 # final summary); anything else is a library's warning or log line.
-PROJECT_LINES = ("phase 1: ", "reward check: ", "phase 2: compiling", "compiling the evaluation", "frames ",
+PROJECT_LINES = ("phase 1: ", "reward check: ", "phase 2: ", "compiling the evaluation",
                  "writing figures and GIFs", "fish on peg_in_cup: success ", "outputs in ")
+
+
+def _as_a_terminal_shows(text: str) -> list[str]:
+    """The lines a terminal leaves on screen: each carriage return overwrites from column 0."""
+    shown = []
+    for line in text.split("\n"):
+        row = []
+        for part in line.split("\r"):
+            row[:len(part)] = part
+        shown.append("".join(row).rstrip())
+    return [l for l in shown if l]
+
+
+def test_a_finished_phase_keeps_its_line_and_no_residue(capsys, monkeypatch):
+    from experiments.pipeline import _progress
+    monkeypatch.setenv("COLUMNS", "60")
+    _progress("phase 1: BC pretraining, 5 seed(s), 2 at a time, 100/5000 steps  [0.5 min]")
+    _progress("phase 1: done in 9 s\n")
+    _progress("reward check: running 320 rollouts (compiled in 115 s) ...")
+    _progress("reward check: pairwise accuracy 0.979\n")
+    err = capsys.readouterr().err
+    assert _as_a_terminal_shows(err) == ["phase 1: done in 9 s", "reward check: pairwise accuracy 0.979"]
+    assert max(len(l) for l in err.replace("\r", "\n").split("\n")) == 59  # never wider than the terminal
 
 
 def test_a_cli_run_prints_only_the_projects_lines(full_run, tmp_path, cache):
