@@ -471,3 +471,20 @@ def test_compile_ahead_hands_compiled_its_program_and_retries_a_failed_one():
     pipeline.compile_ahead([("test-key", "bad", bad, (like,))])
     with pytest.raises(TypeError, match="dot_general"):  # raised again in the caller's thread
         pipeline.compiled("test-key", "bad", bad, x)
+
+
+def test_compare_on_two_tiny_runs(full_run, tmp_path, cache, capsys):
+    """experiments.compare on real run folders: the tiny FISH run and open-loop on its encoders."""
+    from experiments import compare
+    out_fish, res_fish = full_run
+    out_base = str(tmp_path / "openloop")
+    res_base = main(TINY + ["--method", "openloop", "--out", out_base, "--cache-dir", cache])
+    capsys.readouterr()
+    png = str(tmp_path / "curves.png")
+    assert compare.main([out_fish, out_base, "--plot", png]) == 0
+    table = capsys.readouterr().out
+    assert os.path.getsize(png) > 0
+    for out, method, res in ((out_fish, "fish", res_fish), (out_base, "openloop", res_base)):
+        row = [l.split() for l in table.splitlines() if l.split()[:1] == [os.path.basename(out)]
+               and method in l.split()]
+        assert len(row) == 1 and f"{res['success_mean']:.2f}" in " ".join(row[0]), (table, res["success_mean"])
