@@ -3,6 +3,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+BENCH_STAMP := $(VENV)/.installed-bench
 export MUJOCO_GL ?= egl
 export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
 
@@ -19,6 +20,13 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
+# PyTorch only for the benchmarks' side-by-side encoder timings (the bench extra).
+$(BENCH_STAMP): $(STAMP)
+	@echo "make: installing the bench extra (PyTorch, CPU) into $(VENV) (log: $(VENV)/install.log)"
+	@$(BIN)/pip install -e ".[test,bench]" >> $(VENV)/install.log 2>&1 \
+	  || { tail -n 40 $(VENV)/install.log; echo "make: the install failed; its log: $(VENV)/install.log"; exit 1; }
+	@touch $(BENCH_STAMP)
+
 run: $(STAMP)
 	$(BIN)/python -m experiments.run $(ARGS)
 
@@ -28,7 +36,7 @@ test: $(STAMP)
 test-all: $(STAMP)
 	$(BIN)/python -m pytest -q $(ARGS)
 
-bench: $(STAMP)
+bench: $(BENCH_STAMP)
 	$(BIN)/python -m experiments.benchmarks.bench $(ARGS)
 
 bench-e2e: $(STAMP)

@@ -15,6 +15,9 @@ def test_bench_quick(tmp_path):
     assert data["seeds"]["by_S"]["2"]["two_groups_on_threads_s"]["median"] > 0
     assert all(v["median"] > 0 for v in data["round"]["ms"].values())
     assert data["ot"]["by_T"]["25"]["ott_solver_ms_per_pair"]["median"] > 0
+    roof = data["encoder"]["roofline"]
+    assert roof["peak_gflops"]["peak"] > 0 and 0 < roof["jax_fast"]["fwd_bwd"]["of_peak"]
+    assert data["encoder"]["at_bc_batch"]["roofline"]["jax_fast"]["fwd"]["gflops"] > 0
 
 
 def test_goal_status_and_kept_notes():
@@ -42,3 +45,22 @@ def test_e2e_refuses_a_cache_dir_that_is_not_empty(tmp_path, capsys):
         main(["--e2e", "--cache-dir", str(tmp_path / "cache"), "--out", str(tmp_path)])
     assert e.value.code != 0 and "not empty" in capsys.readouterr().err
     assert not (tmp_path / "bench_e2e.json").exists()
+
+
+def test_encoder_flops_agree_with_xlas_own_count():
+    """The roofline's FLOPs per image (from the layer shapes) against XLA's cost analysis of
+    the compiled encoder, forward and forward + backward (elementwise ops add under 1%)."""
+    import jax
+    import jax.numpy as jnp
+    from experiments.benchmarks.bench_encoder import encoder_flops
+    from fish_jax.encoder import Encoder
+    enc, obs = Encoder(impl="conv"), jnp.zeros((2, 84, 84, 3), jnp.uint8)
+    params = enc.init(jax.random.PRNGKey(0), obs)
+
+    def xla_flops(fn):
+        cost = jax.jit(fn).lower(params, obs).compile().cost_analysis()
+        return (cost[0] if isinstance(cost, list) else cost)["flops"] / obs.shape[0]
+
+    ours = encoder_flops()
+    assert abs(xla_flops(enc.apply) / ours["fwd"] - 1) < 0.02
+    assert abs(xla_flops(jax.grad(lambda p, o: enc.apply(p, o).sum())) / ours["fwd_bwd"] - 1) < 0.02

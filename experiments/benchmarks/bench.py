@@ -181,7 +181,12 @@ def bench_encoder(quick: bool) -> dict:
         from experiments.benchmarks.bench_encoder import bench_encoder as be
     except ImportError as e:
         return {"skipped": f"encoder bench unavailable: {e}"}
-    return be(batch=8 if quick else 64, reps=2 if quick else 10, quick=quick)
+    from experiments.benchmarks.bench_encoder import matmul_peak_gflops
+    reps = 2 if quick else 10
+    peak = matmul_peak_gflops(n=256 if quick else 2048, reps=reps)
+    res = be(batch=8 if quick else 64, reps=reps, quick=quick, peak=peak)
+    res["at_bc_batch"] = be(batch=4 if quick else 32, reps=reps, quick=quick, peak=peak)  # the recipes' bc_batch
+    return res
 
 
 def _cli_config(env, quick: bool, **fields):
@@ -420,6 +425,24 @@ def markdown(results: dict, notes: str = "") -> str:
         if "carried_over" in c:
             L.append(f"\n({c['carried_over']}.)")
         L.append("")
+        if "roofline" in c:
+            pk = c["roofline"]["peak_gflops"]
+            fl = c["roofline"]["flops_per_image"]
+            L += ["### Roofline: achieved GFLOP/s and fraction of the measured peak", "",
+                  f"Measured peak: {pk['peak']:.1f} GFLOP/s ({pk['n']}x{pk['n']} float32 matmul on every core; "
+                  + ", ".join(f"{k} {pk[k]:.1f}" for k in ("jax", "torch") if k in pk) + "). "
+                  f"The encoder's FLOPs per image from its layer shapes: {fl['fwd'] / 1e6:.1f} M forward, "
+                  f"{fl['fwd_bwd'] / 1e6:.1f} M forward + backward (layers: "
+                  + ", ".join(f"{x / 1e6:.1f}" for x in fl["layers"]) + " M).", "",
+                  "| batch | pass | JAX fast path | JAX nn.Conv | PyTorch |", "|---|---|---|---|---|"]
+            for run in (c.get("at_bc_batch"), c):
+                if not run or "roofline" not in run:
+                    continue
+                for k, name in (("fwd", "forward"), ("fwd_bwd", "forward + backward")):
+                    cells = [f"{run['roofline'][i][k]['gflops']:.1f} ({100 * run['roofline'][i][k]['of_peak']:.0f}%)"
+                             if i in run["roofline"] else "skipped" for i in ("jax_fast", "jax_conv", "torch")]
+                    L.append(f"| {run['batch']} | {name} | " + " | ".join(cells) + " |")
+            L.append("")
     s = results.get("seeds")
     if s:
         detail = (f", P = {s['parallel_envs']}, {s['updates_per_seed']} updates at width {s['ddpg_hidden']}"

@@ -1,4 +1,6 @@
-"""Encoder benchmark: fish_jax.encoder (fast / plain conv) vs PyTorch CPU, same process.
+"""Encoder benchmark: fish_jax.encoder (fast / plain conv) vs PyTorch CPU, same process,
+with a roofline: the machine's measured float32 matmul peak, the encoder's FLOPs per image
+counted from its layer shapes, and the GFLOP/s each implementation achieves.
 
 `python -m experiments.benchmarks.bench_encoder [--quick]` prints the result dict as JSON.
 Times are ms per call: median, min, max over `reps` runs after 2 warm-up calls;
@@ -25,6 +27,57 @@ def _time(fn, reps: int) -> dict:
     for _ in range(reps):
         t = time.perf_counter(); fn(); ts.append(time.perf_counter() - t)
     return _stats(ts)
+
+
+def encoder_flops(height: int = 84, width: int = 84, channels: int = 3, num_filters: int = 32,
+                  feature_dim: int = 512, head: str = "dense") -> dict:
+    """Multiply-adds x 2 per image of fish_jax.encoder.Encoder, from its layer shapes: four
+    3x3 VALID convolutions (the first of stride 2), then the dense head (or none for
+    keypoints, whose spatial softmax is negligible).  Backward: each layer's weight
+    gradient costs its forward FLOPs again, and its input gradient once more, except the
+    first layer's (the pixels need none)."""
+    h, w = (height - 3) // 2 + 1, (width - 3) // 2 + 1
+    layers = [2 * h * w * num_filters * 9 * channels]
+    for _ in range(3):
+        h, w = h - 2, w - 2
+        layers.append(2 * h * w * num_filters * 9 * num_filters)
+    if head == "dense":
+        layers.append(2 * h * w * num_filters * feature_dim)
+    fwd = sum(layers)
+    return {"fwd": fwd, "fwd_bwd": fwd + fwd + (fwd - layers[0]), "layers": layers}
+
+
+def matmul_peak_gflops(n: int = 2048, reps: int = 10) -> dict:
+    """GFLOP/s of an n x n float32 matmul on every core, by JAX (XLA:CPU) and, where
+    importable, PyTorch: the best of the two is the machine's measured peak."""
+    import jax
+    import jax.numpy as jnp
+    a = jax.random.normal(jax.random.PRNGKey(0), (n, n), jnp.float32)
+    mm = jax.jit(lambda x, y: x @ y)
+    gflop = 2 * n ** 3 / 1e9
+    out = {"n": n, "jax": gflop / (_time(lambda: jax.block_until_ready(mm(a, a)), reps)["median"] / 1e3)}
+    try:
+        import torch
+        torch.set_num_threads(2)
+        t = torch.from_numpy(np.asarray(a))
+        out["torch"] = gflop / (_time(lambda: t @ t, reps)["median"] / 1e3)
+    except Exception:  # pragma: no cover - depends on the environment
+        pass
+    out["peak"] = max(v for k, v in out.items() if k in ("jax", "torch"))
+    return out
+
+
+def roofline(res: dict, peak: dict) -> dict:
+    """Achieved GFLOP/s and fraction of the measured peak for each timed implementation."""
+    flops = encoder_flops()
+    out = {"peak_gflops": peak, "flops_per_image": flops}
+    for impl in ("jax_fast", "jax_conv", "torch"):
+        if isinstance(res.get(impl), dict) and "fwd" in res[impl]:
+            out[impl] = {}
+            for k in ("fwd", "fwd_bwd"):
+                g = res["batch"] * flops[k] / (res[impl][k]["median"] / 1e3) / 1e9
+                out[impl][k] = {"gflops": g, "of_peak": g / peak["peak"]}
+    return out
 
 
 def _bench_jax(impl: str, obs, reps: int) -> dict:
@@ -67,8 +120,9 @@ def _bench_torch(obs_np, reps: int) -> dict:
             "version": torch.__version__}
 
 
-def bench_encoder(batch: int = 64, reps: int = 10, quick: bool = False) -> dict:
-    """Median/min/max/IQR ms for jax fast, jax plain conv and torch (fwd, fwd+bwd) + torch/jax ratios."""
+def bench_encoder(batch: int = 64, reps: int = 10, quick: bool = False, peak: dict | None = None) -> dict:
+    """Median/min/max/IQR ms for jax fast, jax plain conv and torch (fwd, fwd+bwd), torch/jax
+    ratios and the roofline (`peak`: matmul_peak_gflops(), measured here if None)."""
     import jax.numpy as jnp
     if quick:
         batch, reps = min(batch, 8), min(reps, 3)
@@ -81,6 +135,7 @@ def bench_encoder(batch: int = 64, reps: int = 10, quick: bool = False) -> dict:
         import torch  # noqa: F401
     except Exception as e:  # pragma: no cover - depends on the environment
         res["torch_skipped"] = f"torch not importable: {e!r}"
+        res["roofline"] = roofline(res, peak or matmul_peak_gflops(reps=reps))
         return res
     res["torch"] = _bench_torch(obs_np, reps)
     for k in ("fwd", "fwd_bwd"):
@@ -89,6 +144,7 @@ def bench_encoder(batch: int = 64, reps: int = 10, quick: bool = False) -> dict:
         res[f"torch_over_jax_conv_{k}"] = t / res["jax_conv"][k]["median"]
     res["jax_conv_over_fast_fwd"] = res["jax_conv"]["fwd"]["median"] / res["jax_fast"]["fwd"]["median"]
     res["jax_conv_over_fast_fwd_bwd"] = res["jax_conv"]["fwd_bwd"]["median"] / res["jax_fast"]["fwd_bwd"]["median"]
+    res["roofline"] = roofline(res, peak or matmul_peak_gflops(reps=reps))
     return res
 
 
