@@ -59,7 +59,7 @@ def matmul_peak_gflops(n: int = 2048, reps: int = 10) -> dict:
     try:
         import torch
         torch.set_num_threads(2)
-        t = torch.from_numpy(np.asarray(a))
+        t = torch.from_numpy(np.array(a))  # a writable copy
         out["torch"] = gflop / (_time(lambda: t @ t, reps)["median"] / 1e3)
     except Exception:  # pragma: no cover - depends on the environment
         pass
