@@ -11,7 +11,7 @@ from the cup's xy to the object keypoints' weighted centroid in the image, and f
 peg tip's xyz to the robot keypoints' centroid, and prints each fit's R^2 and the worst
 step's R^2 for the object: object keypoints that leave the cup during the episode show
 as a worst step well below 1.  A diagnostic (privileged state): it chooses nothing in a
-run.
+run.  Peg-in-cup's tasks only (it reads the cup's placement and the peg's tip).
 """
 from __future__ import annotations
 
