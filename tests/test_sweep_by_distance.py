@@ -20,3 +20,11 @@ def test_fits_see_an_affine_map_and_not_a_still_point():
     assert _r2(x, np.ones((50, 2))) == 0.0  # a keypoint that never moves tracks nothing
     assert _r2(x, rng.normal(size=(50, 2))) < 0.3
     assert parse_seeds("100-103") == [100, 101, 102, 103] and parse_seeds("3,7") == [3, 7]
+
+
+def test_roles_from_the_demos_alone_needs_two_demos(capsys):
+    import pytest
+    from experiments.diagnostics.roles import main
+    with pytest.raises(SystemExit) as e:
+        main(["--task", "peg_in_cup_one_demo", "--roles-from", "demos"])
+    assert e.value.code == 2 and "two or more demos" in capsys.readouterr().err

@@ -9,8 +9,9 @@ and rolls the scripted expert out on validation placements (experiments.diagnost
 never the evaluation ones).  On every frame it fits, across placements, a linear map
 from the cup's xy to the object keypoints' weighted centroid in the image, and from the
 peg tip's xyz to the robot keypoints' centroid, and prints each fit's R^2 and the worst
-step's R^2 for the object: object keypoints that leave the cup during the episode show
-as a worst step well below 1.  A diagnostic (privileged state): it chooses nothing in a
+step's R^2 for the object (object keypoints that leave the cup during the episode show
+as a worst step well below 1), and the RMS error, in cm, of the cup's xy fitted affinely
+from the object centroid, overall and by the placement's distance from the demos.  A diagnostic (privileged state): it chooses nothing in a
 run.  Peg-in-cup's tasks only (it reads the cup's placement and the peg's tip).
 """
 from __future__ import annotations
@@ -55,9 +56,9 @@ def main(argv=None):
     from envs.tasks.peg_in_cup import tip_position
     from experiments import common, pipeline
     from experiments.diagnostics.sweep import success_by_distance, validation_placements
+    from fish_jax.bc import BCPolicy
     from fish_jax.recipes import make_config
     from fish_jax.relational import _keypoints, keypoint_roles
-    from fish_jax.bc import BCPolicy
     from fish_jax.train import bc_policy, make_train
 
     p = argparse.ArgumentParser(prog="python -m experiments.diagnostics.roles", description=__doc__,
@@ -73,6 +74,8 @@ def main(argv=None):
     args = p.parse_args(argv)
     seeds = parse_seeds(args.seeds)
     env = envs.make(args.task)
+    if args.roles_from == "demos" and len(env.task.demo_placements) < 2:
+        p.error(f"--roles-from demos needs two or more demos; {args.task} has {len(env.task.demo_placements)}")
     demos = common.get_demos(env)
     fns = common.env_fns(env)
     cfg = make_config("fish", common.task_facts(env), args.set)
@@ -130,7 +133,7 @@ def main(argv=None):
               f"{cup_cm:10.2f}      {rob_r2:8.3f}  {names}", flush=True)
         print("      cup from the object centroid, RMS by distance from the nearest demo's placement: " +
               ", ".join(f"{band} cm {v:.2f} ({n})" for band, (v, n) in bands.items()))
-        if args.detail:  # every keypoint that tracks the cup on its own, with its object weight
+        if args.detail:  # the keypoints that track the cup best on their own, with their object weights
             each = [(_r2(np.repeat(cup, n_t, 0), kp[:, :, k].reshape(-1, 2)), k) for k in range(kp.shape[2])]
             print("      the 6 keypoints that track the cup best alone: " + ", ".join(
                 f"{k} {r:.3f} (w {roles.object[k]:.2f}, spread {kp[:, :, k].std((0, 1)).sum():.3f})" for r, k in sorted(each, reverse=True)[:6]))
