@@ -83,8 +83,10 @@ def compile_ahead(jobs) -> None:
 
 
 def _progress_width() -> int:
-    """The progress line's width: the terminal's less one (a full line would wrap, and a
-    carriage return then redraws only its last row)."""
+    """The progress line's width: on a terminal, its width less one (a full line would wrap,
+    and a carriage return then redraws only its last row); into a log or a pipe, 150."""
+    if not sys.stderr.isatty():
+        return 150
     return max(shutil.get_terminal_size((151, 24)).columns - 1, 20)
 
 

@@ -128,8 +128,10 @@ def _as_a_terminal_shows(text: str) -> list[str]:
 
 
 def test_a_finished_phase_keeps_its_line_and_no_residue(capsys, monkeypatch):
+    import sys
     from experiments.pipeline import _progress
     monkeypatch.setenv("COLUMNS", "60")
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)  # as on a terminal 60 columns wide
     _progress("phase 1: BC pretraining, 5 seed(s), 2 at a time, 100/5000 steps  [0.5 min]")
     _progress("phase 1: done in 9 s\n")
     _progress("reward check: running 320 rollouts (compiled in 115 s) ...")
@@ -137,6 +139,9 @@ def test_a_finished_phase_keeps_its_line_and_no_residue(capsys, monkeypatch):
     err = capsys.readouterr().err
     assert _as_a_terminal_shows(err) == ["phase 1: done in 9 s", "reward check: pairwise accuracy 0.979"]
     assert max(len(l) for l in err.replace("\r", "\n").split("\n")) == 59  # never wider than the terminal
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False)  # into a log: whole lines
+    _progress("x" * 100 + "\n")
+    assert capsys.readouterr().err.strip() == "x" * 100
 
 
 def test_a_cli_run_prints_only_the_projects_lines(full_run, tmp_path, cache):
