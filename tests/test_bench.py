@@ -17,7 +17,7 @@ def test_bench_quick(tmp_path):
     assert data["ot"]["by_T"]["25"]["ott_solver_ms_per_pair"]["median"] > 0
     roof = data["encoder"]["roofline"]
     assert roof["peak_gflops"]["peak"] > 0 and 0 < roof["jax_fast"]["fwd_bwd"]["of_peak"]
-    assert data["encoder"]["at_bc_batch"]["roofline"]["jax_fast"]["fwd"]["gflops"] > 0
+    assert "### Roofline" in (tmp_path / "BENCHMARKS_quick.md").read_text()
 
 
 def test_goal_status_and_kept_notes():

@@ -185,7 +185,8 @@ def bench_encoder(quick: bool) -> dict:
     reps = 2 if quick else 10
     peak = matmul_peak_gflops(n=256 if quick else 2048, reps=reps)
     res = be(batch=8 if quick else 64, reps=reps, quick=quick, peak=peak)
-    res["at_bc_batch"] = be(batch=4 if quick else 32, reps=reps, quick=quick, peak=peak)  # the recipes' bc_batch
+    if not quick:  # the recipes' bc_batch too (the quick run, a harness check, times one batch)
+        res["at_bc_batch"] = be(batch=32, reps=reps, quick=quick, peak=peak)
     return res
 
 
