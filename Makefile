@@ -10,11 +10,12 @@ export JAX_COMPILATION_CACHE_DIR ?= $(CURDIR)/.jax_cache
 .PHONY: install run test test-all bench bench-e2e clean
 
 # pip's own chatter (and a machine's index warnings) go to a log; its tail is shown if it fails.
+INSTALL_FAILED = { tail -n 40 $(VENV)/install.log; echo "make: the install failed; its log: $(VENV)/install.log"; exit 1; }
 $(STAMP): pyproject.toml
 	@echo "make: installing the pinned packages into $(VENV) (first use, a few minutes; log: $(VENV)/install.log)"
 	@$(PY) -m venv $(VENV)
 	@{ $(BIN)/pip install --upgrade pip && $(BIN)/pip install -e ".[test]"; } > $(VENV)/install.log 2>&1 \
-	  || { tail -n 40 $(VENV)/install.log; echo "make: the install failed; its log: $(VENV)/install.log"; exit 1; }
+	  || $(INSTALL_FAILED)
 	@touch $(STAMP)
 	@echo "make: installed"
 
@@ -24,7 +25,7 @@ install: $(STAMP)
 $(BENCH_STAMP): $(STAMP)
 	@echo "make: installing the bench extra (PyTorch, CPU) into $(VENV) (log: $(VENV)/install.log)"
 	@$(BIN)/pip install -e ".[test,bench]" >> $(VENV)/install.log 2>&1 \
-	  || { tail -n 40 $(VENV)/install.log; echo "make: the install failed; its log: $(VENV)/install.log"; exit 1; }
+	  || $(INSTALL_FAILED)
 	@touch $(BENCH_STAMP)
 
 run: $(STAMP)

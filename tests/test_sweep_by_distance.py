@@ -2,13 +2,13 @@
 import numpy as np
 
 from experiments.diagnostics.roles import _fit_errors, _r2, parse_seeds
-from experiments.diagnostics.sweep import success_by_distance
+from experiments.diagnostics.sweep import mean_by_distance
 
 
-def test_success_by_distance_bands_by_the_nearest_demo():
+def test_mean_by_distance_bands_by_the_nearest_demo():
     demos = np.array([[0.0, 0.0], [0.1, 0.0]])
     placements = np.array([[0.01, 0.0], [0.0, 0.05], [0.0, -0.07], [0.0, 0.09], [0.1, 0.02]])
-    out = success_by_distance(placements, demos, np.array([1.0, 1.0, 0.0, 0.0, 1.0]))
+    out = mean_by_distance(placements, demos, np.array([1.0, 1.0, 0.0, 0.0, 1.0]))
     assert out == {"0-4": [1.0, 2], "4-6": [1.0, 1], "6-8": [0.0, 1], "8-12": [0.0, 1]}
 
 

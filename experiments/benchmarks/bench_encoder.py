@@ -135,13 +135,12 @@ def bench_encoder(batch: int = 64, reps: int = 10, quick: bool = False, peak: di
         import torch  # noqa: F401
     except Exception as e:  # pragma: no cover - depends on the environment
         res["torch_skipped"] = f"torch not importable: {e!r}"
-        res["roofline"] = roofline(res, peak or matmul_peak_gflops(reps=reps))
-        return res
-    res["torch"] = _bench_torch(obs_np, reps)
-    for k in ("fwd", "fwd_bwd"):
-        t = res["torch"][k]["median"]
-        res[f"torch_over_jax_fast_{k}"] = t / res["jax_fast"][k]["median"]
-        res[f"torch_over_jax_conv_{k}"] = t / res["jax_conv"][k]["median"]
+    else:
+        res["torch"] = _bench_torch(obs_np, reps)
+        for k in ("fwd", "fwd_bwd"):
+            t = res["torch"][k]["median"]
+            res[f"torch_over_jax_fast_{k}"] = t / res["jax_fast"][k]["median"]
+            res[f"torch_over_jax_conv_{k}"] = t / res["jax_conv"][k]["median"]
     res["jax_conv_over_fast_fwd"] = res["jax_conv"]["fwd"]["median"] / res["jax_fast"]["fwd"]["median"]
     res["jax_conv_over_fast_fwd_bwd"] = res["jax_conv"]["fwd_bwd"]["median"] / res["jax_fast"]["fwd_bwd"]["median"]
     res["roofline"] = roofline(res, peak or matmul_peak_gflops(reps=reps))

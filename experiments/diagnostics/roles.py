@@ -11,8 +11,9 @@ from the cup's xy to the object keypoints' weighted centroid in the image, and f
 peg tip's xyz to the robot keypoints' centroid, and prints each fit's R^2 and the worst
 step's R^2 for the object (object keypoints that leave the cup during the episode show
 as a worst step well below 1), and the RMS error, in cm, of the cup's xy fitted affinely
-from the object centroid, overall and by the placement's distance from the demos.  A diagnostic (privileged state): it chooses nothing in a
-run.  Peg-in-cup's tasks only (it reads the cup's placement and the peg's tip).
+from the object centroid, overall and by the placement's distance from the demos.
+A diagnostic (privileged state): it chooses nothing in a run.  Peg-in-cup's tasks only
+(it reads the cup's placement and the peg's tip).
 """
 from __future__ import annotations
 
@@ -22,11 +23,16 @@ import os
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.abspath(os.path.join(os.path.dirname(__file__), "..", "..", ".jax_cache")))
 
 
-def _r2(x, y):
-    """R^2 of a least-squares affine fit of y [n, d] on x [n, e], pooled over d."""
+def _affine_residuals(x, y):
+    """Residuals of a least-squares affine fit of y [n, d] on x [n, e] (y's units)."""
     import numpy as np
     a = np.concatenate([x, np.ones((len(x), 1))], 1)
-    res = y - a @ np.linalg.lstsq(a, y, rcond=None)[0]
+    return y - a @ np.linalg.lstsq(a, y, rcond=None)[0]
+
+
+def _r2(x, y):
+    """R^2 of a least-squares affine fit of y [n, d] on x [n, e], pooled over d."""
+    res = _affine_residuals(x, y)
     spread = ((y - y.mean(0)) ** 2).sum()
     return 1.0 - float((res ** 2).sum() / spread) if spread > 1e-8 * len(y) else 0.0  # a still point tracks nothing
 
@@ -34,9 +40,7 @@ def _r2(x, y):
 def _fit_errors(x, y):
     """Per-sample error norms of a least-squares affine fit of y [n, d] on x [n, e] (y's units)."""
     import numpy as np
-    a = np.concatenate([x, np.ones((len(x), 1))], 1)
-    res = y - a @ np.linalg.lstsq(a, y, rcond=None)[0]
-    return np.sqrt((res ** 2).sum(1))
+    return np.sqrt((_affine_residuals(x, y) ** 2).sum(1))
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -55,7 +59,7 @@ def main(argv=None):
     import envs
     from envs.tasks.peg_in_cup import tip_position
     from experiments import common, pipeline
-    from experiments.diagnostics.sweep import success_by_distance, validation_placements
+    from experiments.diagnostics.sweep import mean_by_distance, validation_placements
     from fish_jax.bc import BCPolicy
     from fish_jax.recipes import make_config
     from fish_jax.relational import _keypoints, keypoint_roles
@@ -102,11 +106,8 @@ def main(argv=None):
     @jax.jit
     def roles_and_points(bc_params, k_run, obs):
         _, ctx = program.init(k_run, bc_params)
-        roles = ctx.roles
-        if args.roles_from == "demos":  # the demos' frames alone (needs 2+ demos)
-            demo_px = jnp.asarray(demos.pixels)
-            dz = model.apply(bc_params, demo_px.reshape((-1,) + demo_px.shape[-3:]), method=BCPolicy.encode)
-            roles = keypoint_roles(dz.reshape(demo_px.shape[:2] + dz.shape[-1:]))
+        # "demos": the demos' frames alone (needs 2+ demos), from the features the context holds
+        roles = keypoint_roles(ctx.demo_feats) if args.roles_from == "demos" else ctx.roles
         z = model.apply(bc_params, obs.reshape((-1,) + obs.shape[-3:]), method=BCPolicy.encode)
         kp = _keypoints(z.reshape(obs.shape[:2] + z.shape[-1:]))  # [P, T, K, 2]
         obj = jnp.einsum("ptkd,k->ptd", kp, roles.object)
@@ -124,7 +125,7 @@ def main(argv=None):
         rob_r2 = _r2(tip.reshape(-1, 3), rob.reshape(-1, 2))
         err = 100 * _fit_errors(obj.reshape(-1, 2), np.repeat(cup, n_t, 0)).reshape(n_p, n_t)  # cm, per frame
         cup_cm = float(np.sqrt((err ** 2).mean()))  # how well the object centroid locates the cup
-        bands = success_by_distance(cup, np.asarray(env.task.demo_placements), np.sqrt((err ** 2).mean(1)))
+        bands = mean_by_distance(cup, np.asarray(env.task.demo_placements), np.sqrt((err ** 2).mean(1)))
         top = np.argsort(-roles.object)[:4]
         names = ", ".join(f"{k} ({roles.object[k]:.2f})" for k in top if roles.object[k] > 0.01)
         rows.append(dict(seed=seed, object_r2=obj_r2, object_r2_worst_step=min(steps),

@@ -44,16 +44,16 @@ def validation_placements(env, n=20, generator_seed=VALIDATION_SEED):
 DISTANCE_BANDS_CM = (0, 4, 6, 8, 12)
 
 
-def success_by_distance(placements, demo_placements, success):
-    """{"lo-hi": [mean success, count]} by each placement's distance from the nearest demo's
-    (any per-placement value in place of success)."""
+def mean_by_distance(placements, demo_placements, values):
+    """{"lo-hi": [mean of `values`, count]} by each placement's distance from the nearest demo's
+    (`values`: one per placement, e.g. its success)."""
     import numpy as np
     d = 100 * np.linalg.norm(placements[:, None] - demo_placements[None], axis=-1).min(1)
     out = {}
     for lo, hi in zip(DISTANCE_BANDS_CM[:-1], DISTANCE_BANDS_CM[1:]):
         sel = (d >= lo) & (d < hi)
         if sel.any():
-            out[f"{lo}-{hi}"] = [float(success[sel].mean()), int(sel.sum())]
+            out[f"{lo}-{hi}"] = [float(values[sel].mean()), int(sel.sum())]
     return out
 
 
@@ -118,7 +118,7 @@ def main(argv=None):
     final = m["eval_success"][:, -1]
     last3 = m["eval_success"][:, -3:].mean()
     print(f"final val success {final.mean():.2f} per seed {final.tolist()}  mean of last 3 rounds {last3:.2f}")
-    by_distance = success_by_distance(np.asarray(fns.eval_placements), np.asarray(env.task.demo_placements),
+    by_distance = mean_by_distance(np.asarray(fns.eval_placements), np.asarray(env.task.demo_placements),
                                       m["eval_success_per_placement"][:, -1].mean(0))
     print("final val success by distance from the nearest demo's placement: " +
           ", ".join(f"{band} cm {v:.2f} ({n})" for band, (v, n) in by_distance.items()))
