@@ -33,14 +33,18 @@ def rollouts_per_check(n_placements: int = N_PLACEMENTS, n_perturbed: int = N_PE
 
 
 def make_reward_check(env: Env, demo_pixels, demo_actions, config: TrainConfig, *, n_placements: int = N_PLACEMENTS,
-                      n_perturbed: int = N_PERTURBED, offset_scale: float = 0.2):
+                      n_perturbed: int = N_PERTURBED):
     """Returns check(bc_params, rng) -> dict of arrays (one jitted program; vmappable over params).
-    `config` gives the BC model (`bc_policy`), the VINN base's k and the OT reward's view and cost."""
+    `config` gives the BC model (`bc_policy`), the VINN base's k, the OT reward's view and cost,
+    and the residual's reach (`ddpg.offset_scale`), which bounds the perturbing offsets.
+
+    Each frame is encoded once, as the rollout reaches it (the base reads the features, the
+    OT reward keeps them); the expert's rollouts and the base's run as two flat batches."""
     model = bc_policy(config, env.action_size)
-    knn_k, ot_cost = config.knn_k, config.ot_cost
+    knn_k, ot_cost, offset_scale = config.knn_k, config.ot_cost, config.ddpg.offset_scale
     mask = jnp.asarray(env.guide_mask)
     demo_pixels, demo_actions = jnp.asarray(demo_pixels), jnp.asarray(demo_actions)
-    T = env.episode_length
+    T, A = env.episode_length, env.action_size
 
     def check(bc_params, rng):
         enc = lambda px: model.apply(bc_params, px, method=BCPolicy.encode)
@@ -49,30 +53,33 @@ def make_reward_check(env: Env, demo_pixels, demo_actions, config: TrainConfig, 
         kp, ko = jax.random.split(rng)
         placements = env.sample_placements(kp, n_placements)
         # keypoint roles as in training: the demos and first frames at other placements (these)
-        first = jax.vmap(lambda p: enc(env.reset(jax.random.PRNGKey(0), p).obs[None])[0])(placements)
-        view = make_ot_view(config, roles_for(config, demo_feats, first))
+        first = jax.vmap(lambda p: env.reset(jax.random.PRNGKey(0), p).obs)(placements)
+        view = make_ot_view(config, roles_for(config, demo_feats, enc(first), demo_pixels, first))
         demo_view = view(demo_feats)
-        offsets = jax.random.uniform(ko, (n_placements, n_perturbed, env.action_size), minval=-1, maxval=1)
+        offsets = jax.random.uniform(ko, (n_placements, n_perturbed, A), minval=-1, maxval=1)
         offsets = offsets * mask * offset_scale * jnp.linspace(0.3, 1.0, n_perturbed)[None, :, None]
 
-        def run(placement, kind, offset):
-            def policy(s):
-                a_b = base_lib.knn_lwr(enc(s.obs[None])[0], keys, values, knn_k)
-                return jnp.where(kind == 0, env.expert_action(s), jnp.clip(a_b + offset, -1, 1))
+        def run(placement, action):  # action(state, features) -> action; one episode
+            s0 = env.reset(jax.random.PRNGKey(0), placement)
 
-            states, _ = env.rollout(policy, placement)
-            feats = enc(states.obs)
+            def body(s, _):
+                z = enc(s.obs[None])[0]
+                return env.step(s, action(s, z)), (z, s.obs)
+
+            last, (feats, obs) = jax.lax.scan(body, s0, None, length=T)
+            feats = jnp.concatenate([feats, enc(last.obs[None])], 0)
             r, _ = ot_rewards(view(feats), demo_view, cost=ot_cost)
-            return r[1:].sum(), states.success[-1], -env.dense_reward(jax.tree.map(lambda x: x[-1], states)), states.obs
+            obs = jnp.concatenate([obs, last.obs[None]], 0)
+            return r[1:].sum(), last.success, -env.dense_reward(last), obs[::4]
 
-        kinds = jnp.concatenate([jnp.zeros(1), jnp.ones(1 + n_perturbed)]).astype(jnp.int32)
-
-        def per_placement(p, offs):
-            offs = jnp.concatenate([jnp.zeros((2, env.action_size)), offs])
-            return jax.vmap(run, in_axes=(None, 0, 0))(p, kinds, offs)
-
-        ret, succ, dist, obs = jax.vmap(per_placement)(placements, offsets)
-        return {"ot_return": ret, "success": succ, "final_distance": dist, "frames": obs[:, :, ::4]}
+        expert = jax.vmap(lambda p: run(p, lambda s, z: env.expert_action(s)))(placements)
+        # the base's rollouts: an unperturbed one, then the perturbed ones, per placement
+        offs = jnp.concatenate([jnp.zeros((n_placements, 1, A)), offsets], 1).reshape(-1, A)
+        base = jax.vmap(lambda p, o: run(p, lambda s, z: jnp.clip(base_lib.knn_lwr(z, keys, values, knn_k) + o, -1, 1)))(
+            jnp.repeat(placements, 1 + n_perturbed, 0), offs)
+        ret, succ, dist, frames = (jnp.concatenate([e[:, None], b.reshape((n_placements, 1 + n_perturbed) + b.shape[1:])], 1)
+                                   for e, b in zip(expert, base))
+        return {"ot_return": ret, "success": succ, "final_distance": dist, "frames": frames}
 
     return check
 

@@ -5,7 +5,13 @@ Optionally (`aux_weight > 0`) a linear head on z also regresses each frame's
 i.e. where the demo's end effector is still going to move.  With delta-position actions
 that is the offset from the tip to the goal, so the encoder is asked to represent it
 continuously rather than only to recognise the demo and the phase; it needs nothing
-beyond the demos.  See ARCHITECTURE.md, "Encoder head and BC's remaining-motion target"."""
+beyond the demos.  See ARCHITECTURE.md, "Encoder head and BC's remaining-motion target".
+
+Optionally (`object_weight > 0`, keypoint encoder) first frames at other placements, with
+no actions, ask the keypoints to locate the placed object: their target is the object's
+image location read off the frames' differences (`fish_jax.object_location`), and the
+loss is the squared distance from it to the *nearest* keypoint, so one keypoint comes to
+sit on the object while the others stay free for BC (docs/one-demo.md)."""
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -15,7 +21,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from fish_jax.encoder import Encoder, random_shift
+from fish_jax.encoder import Encoder, pixel_to_keypoint, random_shift, random_shift_with_offsets
+from fish_jax.object_location import first_frame_object_pixels, shifted_pixels
 
 
 class BCHead(nn.Module):
@@ -66,6 +73,11 @@ class BCPolicy(nn.Module):
         z = self.encoder(obs)
         return self.head(z), self.remaining(z) if self.remaining_head else None
 
+    def features_and_heads(self, obs):
+        """(z, action, remaining motion or None)."""
+        z = self.encoder(obs)
+        return z, self.head(z), self.remaining(z) if self.remaining_head else None
+
 
 class BCState(NamedTuple):
     params: dict
@@ -78,13 +90,29 @@ def bc_init(rng, model: BCPolicy, obs_shape, lr: float = 1e-4) -> BCState:
     return BCState(params, optax.adam(lr).init(params), jnp.zeros((), jnp.int32))
 
 
-def bc_loss(params, model: BCPolicy, obs, actions, remaining=None, aux_weight: float = 0.0):
-    """Action MSE, plus `aux_weight` x the remaining-motion MSE when the model has that head."""
-    act, rem = model.apply(params, obs, method=BCPolicy.all_heads)
-    loss = jnp.mean((act - actions) ** 2)
+def bc_loss(params, model: BCPolicy, obs, actions, remaining=None, aux_weight: float = 0.0,
+            object_obs=None, object_targets=None, object_weight: float = 0.0):
+    """Action MSE, plus `aux_weight` x the remaining-motion MSE when the model has that head,
+    plus `object_weight` x `object_keypoint_loss` on `object_obs` [b', H, W, C] with their
+    targets [b', 2] in keypoint coordinates."""
+    with_objects = object_obs is not None and object_weight > 0
+    both = jnp.concatenate([obs, object_obs]) if with_objects else obs
+    z, act, rem = model.apply(params, both, method=BCPolicy.features_and_heads)
+    b = obs.shape[0]
+    loss = jnp.mean((act[:b] - actions) ** 2)
     if rem is not None and aux_weight > 0:
-        loss = loss + aux_weight * jnp.mean((rem - remaining) ** 2)
+        loss = loss + aux_weight * jnp.mean((rem[:b] - remaining) ** 2)
+    if with_objects:
+        loss = loss + object_weight * object_keypoint_loss(z[b:], object_targets)
     return loss
+
+
+def object_keypoint_loss(z, targets):
+    """Mean over frames of the squared distance from each target (x, y) [b, 2] to the nearest
+    keypoint of z [b, 2K] (all x, then all y: the spatial softmax's layout)."""
+    k = z.shape[-1] // 2
+    d2 = (z[:, :k] - targets[:, :1]) ** 2 + (z[:, k:] - targets[:, 1:]) ** 2
+    return jnp.mean(jnp.min(d2, -1))
 
 
 def remaining_motion(actions):
@@ -93,20 +121,32 @@ def remaining_motion(actions):
 
 
 def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e-4, pad: int = 4,
-              remaining=None, aux_weight: float = 0.0):
-    """One Adam step on a batch with random-shift augmentation; returns (state, loss)."""
+              remaining=None, aux_weight: float = 0.0, object_obs=None, object_pixels=None,
+              object_weight: float = 0.0):
+    """One Adam step on a batch with random-shift augmentation; returns (state, loss).
+    `object_obs` [b', H, W, C] with their objects' pixel locations `object_pixels` [b', 2]
+    (x, y): the object term (module doc), on frames shifted like the batch's."""
     obs = random_shift(rng, obs, pad)
-    loss, g = jax.value_and_grad(bc_loss)(state.params, model, obs, actions, remaining, aux_weight)
+    targets = None
+    if object_obs is not None and object_weight > 0:
+        object_obs, offs = random_shift_with_offsets(jax.random.fold_in(rng, 1), object_obs, pad)
+        px = shifted_pixels(object_pixels, offs, pad)
+        targets = jnp.stack([pixel_to_keypoint(px[:, 0], obs.shape[-2]), pixel_to_keypoint(px[:, 1], obs.shape[-3])], -1)
+    loss, g = jax.value_and_grad(bc_loss)(state.params, model, obs, actions, remaining, aux_weight,
+                                          object_obs, targets, object_weight)
     upd, opt = optax.adam(lr).update(g, state.opt_state, state.params)
     return BCState(optax.apply_updates(state.params, upd), opt, state.step + 1), loss
 
 
 def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, batch_size: int = 64,
-                lr: float = 1e-4, pad: int = 4, aux_weight: float = 0.0, progress=None, progress_every: int = 100):
+                lr: float = 1e-4, pad: int = 4, aux_weight: float = 0.0, object_frames=None,
+                object_weight: float = 0.0, object_batch: int = 8, progress=None, progress_every: int = 100):
     """BC on demos: pixels uint8[N, T+1, H, W, C], actions [N, T, A] -> (params, losses [steps]).
 
     Pairs (o_t, a_t) for t < T are sampled uniformly; a pure scan, vmappable over rng.
     `aux_weight` weighs the remaining-motion target (module doc; needs `model.remaining_head`).
+    `object_frames` uint8 [K, H, W, C], first frames at K placements (the demos' among them),
+    with `object_weight` > 0: the object term (module doc) on `object_batch` of them per step.
     `progress(step)`, if given, is called from inside the scan (a
     `jax.debug.callback`: host side, values unchanged) after every `progress_every` steps;
     the step is unbatched, so under vmap the pinned JAX calls it once per step (a printer
@@ -114,6 +154,10 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
     """
     if aux_weight > 0 and not model.remaining_head:
         raise ValueError("aux_weight > 0 needs a BCPolicy with remaining_head=True")
+    with_objects = object_frames is not None and object_weight > 0
+    if with_objects and model.encoder_head != "keypoints":
+        raise ValueError(f"object_weight > 0 needs the keypoint encoder, got encoder_head={model.encoder_head!r}")
+    object_pixels = first_frame_object_pixels(object_frames) if with_objects else None
     n, t, a = actions.shape
     obs = pixels[:, :t].reshape((n * t,) + pixels.shape[2:])
     acts = actions.reshape(n * t, a)
@@ -127,7 +171,12 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
         key, i = xs
         k1, k2 = jax.random.split(key)
         idx = jax.random.randint(k1, (batch_size,), 0, n * t)
-        s, loss = bc_update(s, model, obs[idx], acts[idx], k2, lr, pad, rem[idx], aux_weight)
+        o_obs = o_px = None
+        if with_objects:
+            o_idx = jax.random.randint(jax.random.fold_in(k1, 1), (object_batch,), 0, object_frames.shape[0])
+            o_obs, o_px = object_frames[o_idx], object_pixels[o_idx]
+        s, loss = bc_update(s, model, obs[idx], acts[idx], k2, lr, pad, rem[idx], aux_weight,
+                            o_obs, o_px, object_weight)
         if progress is not None:
             jax.lax.cond((i + 1) % progress_every == 0, lambda: jax.debug.callback(progress, i + 1), lambda: None)
         return s, loss

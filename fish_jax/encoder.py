@@ -41,7 +41,8 @@ import jax.numpy as jnp
 import flax.linen as nn
 from jax import lax
 
-__all__ = ["Encoder", "HEADS", "encoder_feature_dim", "random_shift", "spatial_softmax"]
+__all__ = ["Encoder", "HEADS", "encoder_feature_dim", "pixel_to_keypoint", "random_shift", "random_shift_with_offsets",
+           "spatial_softmax"]
 
 HEADS = ("dense", "keypoints")
 
@@ -221,9 +222,15 @@ def random_shift(rng, images, pad: int = 4):
     images: [..., H, W, C] (any dtype, e.g. uint8); each image gets its own
     integer shift in [-pad, pad] per axis. Jittable and vmappable; pad=0 is identity.
     """
-    if pad == 0:
-        return images
+    return random_shift_with_offsets(rng, images, pad)[0]
+
+
+def random_shift_with_offsets(rng, images, pad: int = 4):
+    """`random_shift`, also returning each image's crop offset int[..., 2] (row, column)
+    in the padded image (``pad`` in both is no shift)."""
     lead = images.shape[:-3]
+    if pad == 0:
+        return images, jnp.zeros(lead + (2,), jnp.int32)
     h, w, c = images.shape[-3:]
     flat = images.reshape((-1, h, w, c))
     n = flat.shape[0]
@@ -234,4 +241,13 @@ def random_shift(rng, images, pad: int = 4):
         return lax.dynamic_slice(img, (off[0], off[1], 0), (h, w, c))
 
     out = jax.vmap(crop)(padded, offs)
-    return out.reshape(lead + (h, w, c))
+    return out.reshape(lead + (h, w, c)), offs.reshape(lead + (2,))
+
+
+def pixel_to_keypoint(pixels, image_size: int):
+    """Image pixel coordinates [...] -> the spatial softmax's [-1, 1] coordinates (one axis).
+
+    A cell j of the last conv map is centred on image pixel 2j + 7 (a 3x3 stride-2 conv, then
+    three 3x3 stride-1 ones, all VALID), and the spatial softmax maps j = 0..n-1 to -1..1."""
+    n = (image_size - 3) // 2 + 1 - 6
+    return -1.0 + 2.0 * (pixels - 7.0) / 2.0 / (n - 1)

@@ -19,6 +19,13 @@ across the first frames; object weight = max(1 - mismatch / object_tolerance, 0)
 mismatch the keypoint's mean squared difference from the group's mean displacement,
 relative to that displacement's mean square.  Each is normalised to sum to 1.
 
+When the first frames' object locations are known from their pixels
+(`fish_jax.object_location`, with BC's object term having put a keypoint on the object),
+the object weights come from those instead: a keypoint's weight is exp(-d^2 / 2 sigma^2),
+d its RMS distance from the object over the first frames and sigma one input pixel.  A
+keypoint that moves with the object's displacement but off its centre (part of a group
+above, drawn to the robot later in the episode) sits pixels away and gets none.
+
 `relational_features` (for the OT reward) are the robot keypoints' offsets from the
 object keypoints' weighted centroid, each scaled by the square root of its robot weight,
 so the squared Euclidean distance between two frames' features is the robot-weighted
@@ -57,10 +64,14 @@ def _flat(kp):
 
 
 def keypoint_roles(demo_feats: jax.Array, first_feats: jax.Array | None = None,
-                   object_tolerance: float = 0.1) -> KeypointRoles:
+                   object_tolerance: float = 0.1, object_at: jax.Array | None = None,
+                   object_sigma: float | None = None) -> KeypointRoles:
     """Robot and object weights per keypoint (module doc) from demo features [N, T, 2K] and
     first-frame features [E, 2K] of episodes at other placements (None: the demos' own first
-    frames only); the demos' and the episodes' first frames together must number >= 2."""
+    frames only); the demos' and the episodes' first frames together must number >= 2.
+    `object_at` [N + E, 2]: the object's location in keypoint coordinates at those first
+    frames (the demos' first), with `object_sigma` (one pixel in keypoint units): the
+    object weights from it (module doc)."""
     if demo_feats.ndim != 3 or demo_feats.shape[-1] % 2:
         raise ValueError(f"keypoint_roles needs demo features [N, T, 2K], got {demo_feats.shape}")
     firsts = demo_feats[:, 0]
@@ -101,7 +112,20 @@ def keypoint_roles(demo_feats: jax.Array, first_feats: jax.Array | None = None,
     anchor = jnp.argmax(support)
     obj, mismatch = weights[anchor], mismatch[anchor]
     obj = jnp.where(obj.sum() > 0, obj, jax.nn.one_hot(jnp.argmin(mismatch), obj.shape[0]))
+    if object_at is not None:
+        obj = _sitting_on(_keypoints(firsts), object_at, object_sigma)
     return KeypointRoles(robot, obj / obj.sum())
+
+
+def _sitting_on(kp, object_at, sigma):
+    """Object weights [K] from first-frame keypoints [M, K, 2] and the object's location [M, 2]:
+    exp(-d^2 / 2 sigma^2) with d each keypoint's RMS distance from it (the nearest keypoint's
+    weight is 1 however far it is, so the weights never all vanish)."""
+    if object_at.shape != (kp.shape[0], 2) or sigma is None:
+        raise ValueError(f"object_at must be [{kp.shape[0]}, 2] (one location per first frame) with object_sigma, "
+                         f"got {tuple(object_at.shape)}, sigma {sigma}")
+    d2 = ((kp - object_at[:, None]) ** 2).sum(-1).mean(0)
+    return jnp.exp(-(d2 - d2.min()) / (2 * sigma ** 2))
 
 
 def _object_offsets(z, roles):

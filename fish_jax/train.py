@@ -32,6 +32,7 @@ from fish_jax import base as base_lib
 from fish_jax import ddpg
 from fish_jax.bc import BCPolicy, pretrain_bc
 from fish_jax.encoder import HEADS, encoder_feature_dim
+from fish_jax.object_location import first_frame_object_keypoints, keypoint_pixel
 from fish_jax.ot import COSTS, auto_reward_scale, ot_rewards
 from fish_jax.relational import KeypointRoles, keypoint_roles, relational_features, robot_offsets, robot_offsets_scale
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
@@ -59,12 +60,22 @@ def make_ot_view(config: "TrainConfig", roles=None) -> Callable:
     return lambda z: z
 
 
-def roles_for(config: "TrainConfig", demo_feats, first_feats) -> KeypointRoles | None:
+def roles_for(config: "TrainConfig", demo_feats, first_feats, demo_pixels=None, first_frames=None
+              ) -> KeypointRoles | None:
     """The keypoint roles `config`'s OT reward or agent view reads (fish_jax.relational,
-    from demo features [N, T+1, D] and first frames at other placements [E, D]), else None."""
-    if config.ot_features == "relational" or config.agent_features in ("relational", "deviation"):
-        return keypoint_roles(demo_feats, first_feats)
-    return None
+    from demo features [N, T+1, D] and first frames at other placements [E, D]), else None.
+    With BC's object term (`bc_object_weight` > 0) the object weights come from where the
+    first frames' pixels show the object: the demos' `demo_pixels` [N, T+1, H, W, C] and
+    the others' `first_frames` [E, H, W, C] (fish_jax.object_location)."""
+    if not (config.ot_features == "relational" or config.agent_features in ("relational", "deviation")):
+        return None
+    if config.bc_object_weight > 0:
+        if demo_pixels is None or first_frames is None:
+            raise ValueError("roles with BC's object term need the demos' pixels and the first frames")
+        frames = jnp.concatenate([demo_pixels[:, 0], first_frames])
+        return keypoint_roles(demo_feats, first_feats, object_at=first_frame_object_keypoints(frames),
+                              object_sigma=keypoint_pixel(frames.shape[-2]))
+    return keypoint_roles(demo_feats, first_feats)
 
 
 def round_keys(rng):
@@ -151,6 +162,10 @@ class TrainConfig:
     bc_lr: float = 1e-4
     # Weight of BC's auxiliary remaining-motion target (fish_jax.bc; 0 = the paper's BC).
     bc_aux_weight: float = struct.field(pytree_node=False, default=0.0)
+    # Weight of BC's object-location target (fish_jax.bc, keypoint encoder; 0 = none) and
+    # how many placements' first frames (reset, no action) it reads, beside the demos'.
+    bc_object_weight: float = struct.field(pytree_node=False, default=0.0)
+    bc_object_frames: int = struct.field(pytree_node=False, default=32)
     reward_scale_target: float = 10.0
     ddpg: ddpg.DDPGConfig = ddpg.DDPGConfig()
 
@@ -264,12 +279,21 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     updates_per_round = config.episode_frames // config.frames_per_update
     capacity = max(config.rounds, 1) * P
 
+    def object_frames(rng):
+        """The demos' first frames and `bc_object_frames` more at sampled placements (reset,
+        before any action): what BC's object term reads."""
+        placements = env_fns.sample_placements(jax.random.fold_in(rng, 2), config.bc_object_frames)
+        states = jax.vmap(env_fns.reset, in_axes=(None, 0))(jax.random.PRNGKey(0), placements)
+        return jnp.concatenate([demo_pixels[:, 0], jax.vmap(env_fns.obs)(states)])
+
     def pretrain(rng, progress=None):
         if identity:
             return {}, jnp.zeros((0,))
+        frames = object_frames(rng) if config.bc_object_weight > 0 else None
         return pretrain_bc(rng, model, demo_pixels, demo_actions, steps=config.bc_steps,
                            batch_size=config.bc_batch, lr=config.bc_lr, pad=config.bc_pad,
-                           aux_weight=config.bc_aux_weight, progress=progress)
+                           aux_weight=config.bc_aux_weight, object_frames=frames,
+                           object_weight=config.bc_object_weight, progress=progress)
 
     def encode(bc_params, pixels):
         if identity:
@@ -278,17 +302,18 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         z = model.apply(bc_params, pixels.reshape((-1,) + pixels.shape[-3:]), method=BCPolicy.encode)
         return z.reshape(lead + (z.shape[-1],))
 
-    def first_round_feats(bc_params, k_run):
-        """Features of the first online round's first frames (its placements, reset, before
-        any action): with the demos' first frames they show what the placement moves."""
+    def first_round_frames(k_run):
+        """The first online round's first frames (its placements, reset, before any action):
+        with the demos' first frames they show what the placement moves."""
         placements = env_fns.sample_placements(round_keys(k_run)[1], P)
         states = jax.vmap(env_fns.reset, in_axes=(None, 0))(jax.random.PRNGKey(0), placements)
-        return encode(bc_params, jax.vmap(env_fns.obs)(states))
+        return jax.vmap(env_fns.obs)(states)
 
     def make_context(bc_params, k_run):
         demo_feats = encode(bc_params, demo_pixels)  # [N, T+1, D]
         keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
-        roles = roles_for(config, demo_feats, first_round_feats(bc_params, k_run))  # once, not per step
+        frames = first_round_frames(k_run)
+        roles = roles_for(config, demo_feats, encode(bc_params, frames), demo_pixels, frames)  # once, not per step
         offsets_scale = demo_agent_views = None
         if config.agent_features in ("relational", "deviation"):
             offsets_scale = robot_offsets_scale(demo_feats, roles)

@@ -119,3 +119,20 @@ def test_several_demos_reject_an_object_keypoint_that_leaves_the_object():
     assert obj[6] < 1e-5 and obj[2:4].min() > 0.3
     one = np.asarray(keypoint_roles(_z(with_drifter[:1]), firsts).object)
     assert one[6] > 0.2 and one[2:4].min() > 0.2
+
+
+@pytest.mark.parametrize("n_demos", [1, 3])
+def test_roles_from_where_the_first_frames_show_the_object(n_demos):
+    """Given the object's location at each first frame, the keypoint that sits on it is the
+    object; one that is displaced with it but 0.05 off (keypoint 3) weighs exp(-12.5) at one
+    pixel = 0.01, and a drifter that follows the robot later is not needed to be seen."""
+    demos, firsts = _z(_demos(n_demos)), _z(_firsts())
+    at = jnp.concatenate([_demos(n_demos)[:, 0, 2], _firsts()[:, 2]])  # keypoint 2's place: the object's
+    roles = keypoint_roles(demos, firsts, object_at=at, object_sigma=0.01)
+    obj = np.asarray(roles.object)
+    assert obj[2] > 0.999 and obj.sum() == pytest.approx(1.0)
+    np.testing.assert_allclose(np.asarray(roles.robot), np.asarray(keypoint_roles(demos, firsts).robot))
+    wide = np.asarray(keypoint_roles(demos, firsts, object_at=at + 0.02, object_sigma=0.05).object)
+    assert wide[2] > wide[3] > 0.1 and wide[[0, 1, 4, 5]].max() < 1e-5  # nearest first; far ones none
+    with pytest.raises(ValueError, match="one location per first frame"):
+        keypoint_roles(demos, firsts, object_at=at[1:], object_sigma=0.01)

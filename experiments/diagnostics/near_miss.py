@@ -112,7 +112,7 @@ def main(argv=None):
     demo_state = jnp.asarray(demo_state_features(env, demos))
 
     relative_t = np.array([2, 5, 6, 7])  # tip height, tip - cup offset (decimetres), t / T
-    roles = roles_for(cfg, demo_z, z[:, 0, 0])  # first frames: these rollouts'
+    roles = roles_for(cfg, demo_z, z[:, 0, 0], jnp.asarray(demos.pixels), obs[:, 0, 0])  # first frames: these rollouts'
     views = {"pixels": (make_ot_view(cfg, roles), z, demo_z),
              # docs/ot-features.md: phase 2 with these as the OT features reached 1.00 on validation,
              "state, relative": (lambda f: f[..., relative_t], state, demo_state),
