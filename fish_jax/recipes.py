@@ -6,7 +6,8 @@ value lives in the recipe itself, so a configuration has one source of truth; th
 the sweeps, the diagnostics and the benchmarks all start from `make_config`.
 
 - `fish`: the project's default (ARCHITECTURE.md, "Departures from the paper"): a
-  keypoint encoder trained by BC with the remaining-motion target, the OT reward on
+  keypoint encoder trained by BC with the remaining-motion target and the object term
+  (first frames at 32 other placements put a keypoint on the placed object), the OT reward on
   relational keypoint features with the Euclidean cost, an open-loop base with the actor
   and critic seeing the rollout's deviation from the replayed demo, persistent
   exploration noise, critic warm-up and delayed actor updates at width 256.
@@ -41,7 +42,7 @@ def fish(task: TaskFacts) -> TrainConfig:
     return TrainConfig(
         method="fish", base="openloop", reward="ot",
         encoder="keypoints", bc_steps=task.bc_steps, bc_batch=32, bc_pad=4, bc_aux_weight=1.0,
-        ot_features="relational", ot_cost="euclidean", agent_features="deviation",
+        bc_object_weight=10.0, bc_object_frames=32, ot_features="relational", ot_cost="euclidean", agent_features="deviation",
         seed_frames=task.seed_frames,
         ddpg=DDPGConfig(hidden=256, critic_warmup=100, actor_delay=2, noise_corr=0.9, std=0.3, std_clip=0.6))
 
