@@ -21,8 +21,8 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from fish_jax.encoder import Encoder, pixel_to_keypoint, random_shift, random_shift_with_offsets
-from fish_jax.object_location import first_frame_object_pixels, shifted_pixels
+from fish_jax.encoder import Encoder, random_shift, random_shift_with_offsets
+from fish_jax.object_location import first_frame_object_pixels, pixels_to_keypoints, shifted_pixels
 
 
 class BCHead(nn.Module):
@@ -130,8 +130,7 @@ def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e
     targets = None
     if object_obs is not None and object_weight > 0:
         object_obs, offs = random_shift_with_offsets(jax.random.fold_in(rng, 1), object_obs, pad)
-        px = shifted_pixels(object_pixels, offs, pad)
-        targets = jnp.stack([pixel_to_keypoint(px[:, 0], obs.shape[-2]), pixel_to_keypoint(px[:, 1], obs.shape[-3])], -1)
+        targets = pixels_to_keypoints(shifted_pixels(object_pixels, offs, pad), obs.shape[-3:-1])
     loss, g = jax.value_and_grad(bc_loss)(state.params, model, obs, actions, remaining, aux_weight,
                                           object_obs, targets, object_weight)
     upd, opt = optax.adam(lr).update(g, state.opt_state, state.params)

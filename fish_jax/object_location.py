@@ -18,7 +18,8 @@ import jax.numpy as jnp
 
 from fish_jax.encoder import pixel_to_keypoint
 
-__all__ = ["first_frame_object_pixels", "first_frame_object_keypoints", "keypoint_pixel", "shifted_pixels"]
+__all__ = ["first_frame_object_pixels", "first_frame_object_keypoints", "keypoint_pixel", "pixels_to_keypoints",
+           "shifted_pixels"]
 
 
 def first_frame_object_pixels(frames, threshold: float = 0.1):
@@ -46,8 +47,12 @@ def first_frame_object_pixels(frames, threshold: float = 0.1):
 
 def first_frame_object_keypoints(frames):
     """`first_frame_object_pixels` in the keypoint encoder's [-1, 1] coordinates, [K, 2] (x, y)."""
-    px = first_frame_object_pixels(frames)
-    return jnp.stack([pixel_to_keypoint(px[:, 0], frames.shape[-2]), pixel_to_keypoint(px[:, 1], frames.shape[-3])], -1)
+    return pixels_to_keypoints(first_frame_object_pixels(frames), frames.shape[-3:-1])
+
+
+def pixels_to_keypoints(pixels, image_hw):
+    """Pixel locations [..., 2] (x, y) in images of (height, width) -> keypoint coordinates."""
+    return jnp.stack([pixel_to_keypoint(pixels[..., 0], image_hw[1]), pixel_to_keypoint(pixels[..., 1], image_hw[0])], -1)
 
 
 def keypoint_pixel(image_size: int) -> float:
