@@ -39,7 +39,7 @@ def make_reward_check(env: Env, demo_pixels, demo_actions, config: TrainConfig, 
     and the residual's reach (`ddpg.offset_scale`), which bounds the perturbing offsets.
 
     Each frame is encoded once, as the rollout reaches it (the base reads the features, the
-    OT reward keeps them); the expert's rollouts and the base's run as two flat batches."""
+    OT reward keeps them), and every rollout is in one flat batch."""
     model = bc_policy(config, env.action_size)
     knn_k, ot_cost, offset_scale = config.knn_k, config.ot_cost, config.ddpg.offset_scale
     mask = jnp.asarray(env.guide_mask)
@@ -59,12 +59,13 @@ def make_reward_check(env: Env, demo_pixels, demo_actions, config: TrainConfig, 
         offsets = jax.random.uniform(ko, (n_placements, n_perturbed, A), minval=-1, maxval=1)
         offsets = offsets * mask * offset_scale * jnp.linspace(0.3, 1.0, n_perturbed)[None, :, None]
 
-        def run(placement, action):  # action(state, features) -> action; one episode
+        def run(placement, expert, offset):  # one episode: the expert's, or the base's plus an offset
             s0 = env.reset(jax.random.PRNGKey(0), placement)
 
             def body(s, _):
                 z = enc(s.obs[None])[0]
-                return env.step(s, action(s, z)), (z, s.obs)
+                a_b = jnp.clip(base_lib.knn_lwr(z, keys, values, knn_k) + offset, -1, 1)
+                return env.step(s, jnp.where(expert, env.expert_action(s), a_b)), (z, s.obs)
 
             last, (feats, obs) = jax.lax.scan(body, s0, None, length=T)
             feats = jnp.concatenate([feats, enc(last.obs[None])], 0)
@@ -72,13 +73,12 @@ def make_reward_check(env: Env, demo_pixels, demo_actions, config: TrainConfig, 
             obs = jnp.concatenate([obs, last.obs[None]], 0)
             return r[1:].sum(), last.success, -env.dense_reward(last), obs[::4]
 
-        expert = jax.vmap(lambda p: run(p, lambda s, z: env.expert_action(s)))(placements)
-        # the base's rollouts: an unperturbed one, then the perturbed ones, per placement
-        offs = jnp.concatenate([jnp.zeros((n_placements, 1, A)), offsets], 1).reshape(-1, A)
-        base = jax.vmap(lambda p, o: run(p, lambda s, z: jnp.clip(base_lib.knn_lwr(z, keys, values, knn_k) + o, -1, 1)))(
-            jnp.repeat(placements, 1 + n_perturbed, 0), offs)
-        ret, succ, dist, frames = (jnp.concatenate([e[:, None], b.reshape((n_placements, 1 + n_perturbed) + b.shape[1:])], 1)
-                                   for e, b in zip(expert, base))
+        # per placement: the expert's rollout, the base's, then the perturbed base's; one flat batch
+        k = 2 + n_perturbed
+        offs = jnp.concatenate([jnp.zeros((n_placements, 2, A)), offsets], 1).reshape(-1, A)
+        expert = jnp.tile(jnp.arange(k) == 0, n_placements)
+        flat = jax.vmap(run)(jnp.repeat(placements, k, 0), expert, offs)
+        ret, succ, dist, frames = (x.reshape((n_placements, k) + x.shape[1:]) for x in flat)
         return {"ot_return": ret, "success": succ, "final_distance": dist, "frames": frames}
 
     return check
