@@ -11,7 +11,9 @@ from the cup's xy to the object keypoints' weighted centroid in the image, and f
 peg tip's xyz to the robot keypoints' centroid, and prints each fit's R^2 and the worst
 step's R^2 for the object (object keypoints that leave the cup during the episode show
 as a worst step well below 1), and the RMS error, in cm, of the cup's xy fitted affinely
-from the object centroid, overall and by the placement's distance from the demos.
+from the object centroid, overall and by the placement's distance from the demos;
+`--detail` adds the keypoints that track the cup best and those nearest the object's
+location at the first frames (what BC's object term trains and its roles read).
 A diagnostic (privileged state): it chooses nothing in a run.  Peg-in-cup's tasks only
 (it reads the cup's placement and the peg's tip).
 """
@@ -62,6 +64,7 @@ def main(argv=None):
     from experiments.diagnostics.sweep import mean_by_distance, validation_placements
     from fish_jax.bc import BCPolicy
     from fish_jax.recipes import make_config
+    from fish_jax.object_location import first_frame_object_keypoints, keypoint_pixel
     from fish_jax.relational import _keypoints, keypoint_roles
     from fish_jax.train import bc_policy, make_train
 
@@ -100,6 +103,7 @@ def main(argv=None):
         return jax.lax.scan(body, s, None, length=env.episode_length)[1]
 
     obs, tip = jax.jit(jax.vmap(episode))(placements)  # [P, T, ...], [P, T, 3]
+    at = np.asarray(first_frame_object_keypoints(obs[:, 0]))  # [P, 2]: the object at each first frame
     tip = np.asarray(tip)
     cup = np.asarray(placements)
 
@@ -138,6 +142,9 @@ def main(argv=None):
             each = [(_r2(np.repeat(cup, n_t, 0), kp[:, :, k].reshape(-1, 2)), k) for k in range(kp.shape[2])]
             print("      the 6 keypoints that track the cup best alone: " + ", ".join(
                 f"{k} {r:.3f} (w {roles.object[k]:.2f}, spread {kp[:, :, k].std((0, 1)).sum():.3f})" for r, k in sorted(each, reverse=True)[:6]))
+            px = np.sqrt(((kp[:, 0] - at[:, None]) ** 2).sum(-1).mean(0)) / keypoint_pixel(obs.shape[-2])  # [K]
+            print("      the 4 keypoints nearest the object at these placements' first frames (RMS px, as BC's object "
+                  "term reads it): " + ", ".join(f"{k} {px[k]:.2f} (w {roles.object[k]:.2f})" for k in np.argsort(px)[:4]))
     return rows
 
 
