@@ -267,6 +267,14 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"unknown agent features {config.agent_features!r}; valid: {', '.join(AGENT_FEATURES)}")
     if config.agent_features != "z" and config.encoder != "keypoints":
         raise ConfigError(f"agent_features={config.agent_features!r} needs the keypoint encoder")
+    if config.bc_object_weight > 0:
+        if config.encoder != "keypoints":
+            raise ConfigError(f"BC's object term (bc_object_weight > 0) needs the keypoint encoder, got {config.encoder!r}")
+        n_first = int(demos.actions.shape[0]) + config.parallel_envs
+        reads_roles = config.ot_features == "relational" or config.agent_features in ("relational", "deviation")
+        if reads_roles and n_first < 3:
+            raise ConfigError(f"BC's object term reads the object off first frames at 3 or more placements: the demos' "
+                              f"and the first round's {config.parallel_envs} episodes give {n_first}; raise parallel_envs")
     agent_dim = config.feature_dim * (2 if config.agent_features == "deviation" else 1)
     config = config.for_env(env_fns).replace(ddpg=scale_action_tiles(config.ddpg, agent_dim))
     T, A, P = int(env_fns.episode_length), int(env_fns.action_size), config.parallel_envs

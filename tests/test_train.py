@@ -42,6 +42,12 @@ def test_config_errors(peg_env):
         make_train(fns, demos, TrainConfig(encoder="identity", agent_features="pixels"))
     with pytest.raises(ConfigError, match="needs the keypoint encoder"):
         make_train(fns, demos, TrainConfig(encoder="identity", agent_features="relational"))
+    with pytest.raises(ConfigError, match="object term .* needs the keypoint encoder, got 'identity'"):
+        make_train(fns, demos, TrainConfig(encoder="identity", bc_object_weight=1.0))
+    one = Demos(pixels=jnp.zeros((1, 21, 84, 84, 3), jnp.uint8), actions=jnp.zeros((1, 20, 3)))
+    with pytest.raises(ConfigError, match="first round's 1 episodes give 2; raise parallel_envs"):
+        make_train(common.env_fns(peg_env), one, TrainConfig(encoder="keypoints", bc_object_weight=1.0, parallel_envs=1,
+                                                              ot_features="relational"))
 
 
 def test_action_tiles_keep_the_papers_ratio_to_the_feature_width(peg_env):
