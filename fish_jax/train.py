@@ -60,6 +60,11 @@ def make_ot_view(config: "TrainConfig", roles=None) -> Callable:
     return lambda z: z
 
 
+def reads_roles(config: "TrainConfig") -> bool:
+    """Whether `config`'s OT reward or agent view reads keypoint roles (fish_jax.relational)."""
+    return config.ot_features == "relational" or config.agent_features in ("relational", "deviation")
+
+
 def roles_for(config: "TrainConfig", demo_feats, first_feats, demo_pixels=None, first_frames=None
               ) -> KeypointRoles | None:
     """The keypoint roles `config`'s OT reward or agent view reads (fish_jax.relational,
@@ -67,7 +72,7 @@ def roles_for(config: "TrainConfig", demo_feats, first_feats, demo_pixels=None, 
     With BC's object term (`bc_object_weight` > 0) the object weights come from where the
     first frames' pixels show the object: the demos' `demo_pixels` [N, T+1, H, W, C] and
     the others' `first_frames` [E, H, W, C] (fish_jax.object_location)."""
-    if not (config.ot_features == "relational" or config.agent_features in ("relational", "deviation")):
+    if not reads_roles(config):
         return None
     if config.bc_object_weight > 0:
         if demo_pixels is None or first_frames is None:
@@ -271,8 +276,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         if config.encoder != "keypoints":
             raise ConfigError(f"BC's object term (bc_object_weight > 0) needs the keypoint encoder, got {config.encoder!r}")
         n_first = int(demos.actions.shape[0]) + config.parallel_envs
-        reads_roles = config.ot_features == "relational" or config.agent_features in ("relational", "deviation")
-        if reads_roles and n_first < 3:
+        if reads_roles(config) and n_first < 3:
             raise ConfigError(f"BC's object term reads the object off first frames at 3 or more placements: the demos' "
                               f"and the first round's {config.parallel_envs} episodes give {n_first}; raise parallel_envs")
     agent_dim = config.feature_dim * (2 if config.agent_features == "deviation" else 1)
@@ -287,12 +291,15 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     updates_per_round = config.episode_frames // config.frames_per_update
     capacity = max(config.rounds, 1) * P
 
+    def first_frames(placements):
+        """Episodes' first frames at `placements` (reset, before any action)."""
+        return jax.vmap(lambda p: env_fns.obs(env_fns.reset(jax.random.PRNGKey(0), p)))(placements)
+
     def object_frames(rng):
-        """The demos' first frames and `bc_object_frames` more at sampled placements (reset,
-        before any action): what BC's object term reads."""
+        """The demos' first frames and `bc_object_frames` more at sampled placements: what
+        BC's object term reads."""
         placements = env_fns.sample_placements(jax.random.fold_in(rng, 2), config.bc_object_frames)
-        states = jax.vmap(env_fns.reset, in_axes=(None, 0))(jax.random.PRNGKey(0), placements)
-        return jnp.concatenate([demo_pixels[:, 0], jax.vmap(env_fns.obs)(states)])
+        return jnp.concatenate([demo_pixels[:, 0], first_frames(placements)])
 
     def pretrain(rng, progress=None):
         if identity:
@@ -311,11 +318,9 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         return z.reshape(lead + (z.shape[-1],))
 
     def first_round_frames(k_run):
-        """The first online round's first frames (its placements, reset, before any action):
-        with the demos' first frames they show what the placement moves."""
-        placements = env_fns.sample_placements(round_keys(k_run)[1], P)
-        states = jax.vmap(env_fns.reset, in_axes=(None, 0))(jax.random.PRNGKey(0), placements)
-        return jax.vmap(env_fns.obs)(states)
+        """The first online round's first frames: with the demos' they show what the
+        placement moves."""
+        return first_frames(env_fns.sample_placements(round_keys(k_run)[1], P))
 
     def make_context(bc_params, k_run):
         demo_feats = encode(bc_params, demo_pixels)  # [N, T+1, D]
