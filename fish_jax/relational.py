@@ -90,6 +90,17 @@ def keypoint_roles(demo_feats: jax.Array, first_feats: jax.Array | None = None,
     placement = jnp.sqrt(power)
     robot = jnp.maximum(motion - placement, 0.0)
     robot = robot / jnp.maximum(robot.sum(), 1e-8)
+    if object_at is not None:
+        obj = _sitting_on(_keypoints(firsts), object_at, object_sigma)
+    else:
+        obj = _displaced_group(kp, disp, power, placement, firsts.shape[0], object_tolerance)
+    return KeypointRoles(robot, obj / obj.sum())
+
+
+def _displaced_group(kp, disp, power, placement, m, object_tolerance):
+    """Object weights [K] from the keypoints displaced together across the M first frames
+    (module doc), from demo keypoints [N, T, K, 2] and first-frame displacements [M, K, 2]
+    with their mean square `power` and its root `placement` [K]."""
     # the object: a group of movers whose displacements agree with one another; every mover
     # anchors a candidate group, and the one whose members follow it most closely wins
     pair = ((disp[:, :, None] - disp[:, None, :]) ** 2).sum(-1).mean(0)  # [K, K]
@@ -104,17 +115,14 @@ def keypoint_roles(demo_feats: jax.Array, first_feats: jax.Array | None = None,
     across = kp - kp.mean(0)  # [N, T, K, 2]
     demo_common = common[:, :n] - common[:, :n].mean(1, keepdims=True)  # [A, N, 2]
     demo_miss = ((across[None] - demo_common[:, :, None, None]) ** 2).sum(-1).mean((1, 2))  # [A, K]
-    m = firsts.shape[0]  # weights: the degrees of freedom each kind of frame carries (none: one demo)
+    # weights: the degrees of freedom each kind of frame carries (none: one demo)
     miss = ((m - 1) * first_miss + (n - 1) * t * demo_miss) / ((m - 1) + (n - 1) * t)
     mismatch = miss / jnp.maximum((common ** 2).sum(-1).mean(1), 1e-8)[:, None]  # [A, K]
     weights = jnp.maximum(1.0 - mismatch / object_tolerance, 0.0)
     support = jnp.where(mover, (weights * power[None, :]).sum(1), -1.0)
     anchor = jnp.argmax(support)
     obj, mismatch = weights[anchor], mismatch[anchor]
-    obj = jnp.where(obj.sum() > 0, obj, jax.nn.one_hot(jnp.argmin(mismatch), obj.shape[0]))
-    if object_at is not None:
-        obj = _sitting_on(_keypoints(firsts), object_at, object_sigma)
-    return KeypointRoles(robot, obj / obj.sum())
+    return jnp.where(obj.sum() > 0, obj, jax.nn.one_hot(jnp.argmin(mismatch), obj.shape[0]))
 
 
 def _sitting_on(kp, object_at, sigma):
