@@ -52,6 +52,9 @@ class Task:
     # The paper's per-task schedule: online frames before the first update, BC steps.
     seed_frames: int = 260
     bc_steps: int = 1000
+    # How far validation placements keep from every fixed evaluation placement (metres):
+    # tuning never sees the reported set (experiments.diagnostics.sweep).
+    validation_distance: float = 0.02
 
     def apply_placement(self, mj_model, mjx_model, data: mjx.Data, placement) -> mjx.Data:
         raise NotImplementedError

@@ -3,14 +3,12 @@ from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
-import mujoco
 import numpy as np
 import pytest
 
 import envs
 from envs.tasks import peg_in_cup as pic
-
-OFFSET_SCALE = 0.2  # the residual's reach used by FISH (the authors' offset scale)
+from tests.calibration import c_replay, replay_policy
 
 
 @pytest.fixture(scope="module")
@@ -20,31 +18,6 @@ def expert_runs(peg_env):
                                   peg_env.sample_placements(jax.random.PRNGKey(7), 50)])
     states, actions = jax.jit(jax.vmap(lambda p: peg_env.rollout(peg_env.expert_action, p)))(placements)
     return placements, states, actions
-
-
-def _replay_policy(env, demos):
-    """Nearest demo (by placement) replayed open-loop, plus `oracle` (0 or 1) x the oracle offset.
-
-    The flag is an argument of the one compiled program, not two programs."""
-    acts, plc = jnp.asarray(demos.actions), jnp.asarray(demos.placements)
-    s = env.task.step_size
-    demo_ctrl = jnp.cumsum(acts * s, axis=1) - acts * s  # servo targets before step t
-
-    def run(placement, oracle):
-        i = jnp.argmin(jnp.linalg.norm(plc - placement, axis=1))
-        delta = placement - plc[i]
-
-        def policy(state):
-            a_b = acts[i, jnp.minimum(state.t, env.episode_length - 1)]
-            done = state.data.ctrl[:2] - demo_ctrl[i, state.t, :2]
-            off = jnp.clip((delta - done) / (OFFSET_SCALE * s), -1, 1)
-            off = jnp.concatenate([off, jnp.zeros(1)]) * env.guide_mask
-            return jnp.clip(a_b + OFFSET_SCALE * off * oracle, -1, 1)
-
-        states, _ = env.rollout(policy, placement)
-        return states.success[-1]
-
-    return jax.jit(jax.vmap(run, in_axes=(0, None)))
 
 
 def test_expert_succeeds_everywhere(expert_runs, peg_demos):
@@ -57,7 +30,7 @@ def test_expert_succeeds_everywhere(expert_runs, peg_demos):
 def test_open_loop_needs_adaptation_and_oracle_offset_fixes_it(peg_env, peg_demos):
     sampled = peg_env.sample_placements(jax.random.PRNGKey(11), 50)
     eval_p = jnp.asarray(peg_env.eval_placements)
-    replay = _replay_policy(peg_env, peg_demos)
+    replay = replay_policy(peg_env, peg_demos)
     both = jnp.concatenate([eval_p, sampled])  # one batch: one compile
     open_loop, oracle = np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
     n = len(eval_p)
@@ -68,20 +41,8 @@ def test_open_loop_needs_adaptation_and_oracle_offset_fixes_it(peg_env, peg_demo
 def test_mjx_matches_mujoco_c(peg_env, expert_runs):
     """Replay the MJX expert's actions in MuJoCo C; tip and joint trajectories agree to 2 mm."""
     placements, states, actions = jax.tree.map(lambda x: x[:3], expert_runs)  # 3 eval placements
-    m = peg_env.mj_model
     for k in range(len(placements)):
-        d = mujoco.MjData(m)
-        d.mocap_pos[0, :2] = np.asarray(placements[k])
-        mujoco.mj_forward(m, d)
-        tips, qpos = [d.site_xpos[0].copy()], [d.qpos.copy()]
-        lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
-        for a in np.asarray(actions[k]):
-            d.ctrl[:] = np.clip(d.ctrl + peg_env.task.step_size * a, lo, hi)
-            for _ in range(peg_env.task.substeps):
-                mujoco.mj_step(m, d)
-            mujoco.mj_forward(m, d)
-            tips.append(d.site_xpos[0].copy())
-            qpos.append(d.qpos.copy())
+        tips, qpos = c_replay(peg_env, placements[k], actions[k])
         np.testing.assert_allclose(np.asarray(states.data.site_xpos[k, :, 0]), np.array(tips), atol=2e-3)
         np.testing.assert_allclose(np.asarray(states.data.qpos[k]), np.array(qpos), atol=2e-3)
         assert np.linalg.norm(np.array(tips)[-1, :2] - np.asarray(placements[k])) < pic.INNER_RADIUS
@@ -171,7 +132,7 @@ def test_render_false_keeps_physics_and_blanks_pixels(peg_env):
 
 
 def test_api_surface(peg_env):
-    assert envs.TASKS == ("peg_in_cup", "peg_in_cup_one_demo")
+    assert envs.TASKS == ("peg_in_cup", "peg_in_cup_one_demo", "key_insertion")
     e = peg_env
     assert e.action_size == 3 and e.episode_length == 20
     assert e.demo_placements.shape == (3, 2) and e.eval_placements.shape == (10, 2)

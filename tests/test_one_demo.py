@@ -5,7 +5,7 @@ import numpy as np
 
 import envs
 from envs.demos import collect_demos
-from tests.test_env import _replay_policy
+from tests.calibration import replay_policy
 
 
 def test_one_demo_task_is_calibrated_like_peg_in_cup():
@@ -20,7 +20,7 @@ def test_one_demo_task_is_calibrated_like_peg_in_cup():
     demos = collect_demos(env)
     assert demos.success.all() and demos.pixels.shape[0] == 1
     both = jnp.concatenate([jnp.asarray(env.eval_placements), env.sample_placements(jax.random.PRNGKey(11), 50)])
-    replay = _replay_policy(env, demos)
+    replay = replay_policy(env, demos)
     open_loop, oracle = np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
     assert open_loop[:10].mean() <= 0.3 and open_loop[10:].mean() <= 0.3
     assert oracle.all()

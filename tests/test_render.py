@@ -1,6 +1,4 @@
 """Renderer geometry against MuJoCo's own OpenGL renderer (segmentation), and purity."""
-import os
-
 import jax
 import jax.numpy as jnp
 import mujoco
@@ -10,43 +8,8 @@ from mujoco import mjx
 
 from envs import render as R
 from experiments.benchmarks.bench import random_peg_datas
+from tests.calibration import renderer_agreement
 from tests.scenes import ALL_GEOMS_XML
-
-
-def _mujoco_renderer(model, h, w):
-    try:
-        r = mujoco.Renderer(model, h, w)
-    except Exception as e:  # no GL available
-        if os.environ.get("CI"):
-            raise
-        pytest.skip(f"MuJoCo renderer unavailable: {e}")
-    r.enable_segmentation_rendering()
-    return r
-
-
-def _reference_ids(renderer, data, camera):
-    renderer.update_scene(data, camera=camera)
-    seg = renderer.render()
-    return np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
-
-
-def _agreement(mj_model, qpos_list, camera, mocap_list=None, size=84):
-    mjx_model = mjx.put_model(mj_model)
-    seg = jax.jit(lambda d: R.segmentation(mjx_model, d, camera, size, size))
-    ren = _mujoco_renderer(mj_model, size, size)
-    data = mujoco.MjData(mj_model)
-    scores = []
-    for i, q in enumerate(qpos_list):
-        data.qpos[:] = q
-        if mocap_list is not None:
-            data.mocap_pos[:] = mocap_list[i]
-        mujoco.mj_forward(mj_model, data)
-        ref = _reference_ids(ren, data, camera)
-        ours = np.asarray(seg(mjx.put_data(mj_model, data)))
-        scores.append((ours == ref).mean())
-        assert len(np.unique(ref)) > 2  # the view is not empty
-    ren.close()
-    return np.array(scores)
 
 
 def test_all_geom_types_body_camera():
@@ -54,7 +17,7 @@ def test_all_geom_types_body_camera():
     assert set(np.unique(m.geom_type)) >= set(R.SUPPORTED_TYPES)
     rng = np.random.default_rng(0)
     qs = [np.array([rng.uniform(-0.25, 0.25), rng.uniform(-0.5, 0.5)]) for _ in range(10)]
-    scores = _agreement(m, qs, "eye")
+    scores = renderer_agreement(m, qs, "eye")
     assert scores.min() >= 0.97, scores
 
 
@@ -63,7 +26,7 @@ def test_peg_in_cup_camera(peg_env):
     lo, hi = peg_env.mj_model.jnt_range[:, 0], peg_env.mj_model.jnt_range[:, 1]
     qs = [rng.uniform(lo, hi) for _ in range(10)]
     cups = [np.array([[*rng.uniform(-0.08, 0.08, 2), 0.0]]) for _ in range(10)]
-    scores = _agreement(peg_env.mj_model, qs, peg_env.camera, cups)
+    scores = renderer_agreement(peg_env.mj_model, qs, peg_env.camera, cups)
     assert scores.min() >= 0.97, scores
 
 
@@ -109,7 +72,7 @@ def test_bad_camera():
         R.camera_id(mm, "nope")
 
 
-def _shadow_agreement(mj_model, data, camera, size=64):
+def _shadowrenderer_agreement(mj_model, data, camera, size=64):
     """Pixels the shadows darken (render with against without) vs MuJoCo's own ray
     caster (`mj_ray`) from each visible surface point towards each light."""
     mm, dx = mjx.put_model(mj_model), mjx.put_data(mj_model, data)
@@ -139,7 +102,7 @@ def _shadow_agreement(mj_model, data, camera, size=64):
 
 def test_shadows_match_mujoco_ray_casts(peg_env):
     for d in random_peg_datas(peg_env, 3, seed=3):
-        agree, n_shadowed = _shadow_agreement(peg_env.mj_model, d, peg_env.camera)
+        agree, n_shadowed = _shadowrenderer_agreement(peg_env.mj_model, d, peg_env.camera)
         assert agree >= 0.99 and n_shadowed > 100, (agree, n_shadowed)
 
 
@@ -151,7 +114,7 @@ def test_point_light_shadows_match_mujoco_ray_casts():
     d = mujoco.MjData(m)
     d.qpos[:] = [0.1, 0.2]
     mujoco.mj_forward(m, d)
-    agree, n_shadowed = _shadow_agreement(m, d, "eye")
+    agree, n_shadowed = _shadowrenderer_agreement(m, d, "eye")
     assert agree >= 0.99 and n_shadowed > 50, (agree, n_shadowed)
 
 

@@ -6,7 +6,8 @@ Loads the cached phase-1 encoders (runs BC if missing), trains FISH with the giv
 FIELD=VALUE overrides of the recipe (as `experiments.run --set`) on validation seeds
 (100 and up by default, disjoint from the reported 0..4) and prints per-round metrics,
 with the periodic evaluation on 20 placements drawn uniformly from the task's region by
-a fixed generator (seed 2027), each at least 2 cm from every fixed evaluation placement.  Recipe choices are made here, then reported with
+a fixed generator (seed 2027), each at least the task's `validation_distance` (peg-in-cup:
+2 cm) from every fixed evaluation placement.  Recipe choices are made here, then reported with
 `experiments.run` on the fixed set.
 """
 from __future__ import annotations
@@ -21,24 +22,24 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.abspath(os.path.join(
 
 VALIDATION_SEED = 2027
 VALIDATION_SEEDS = "100,101"  # training seeds disjoint from the reported ones (0..4)
-MIN_DISTANCE = 0.02  # metres from every fixed evaluation placement
 
 
 def validation_placements(env, n=20, generator_seed=VALIDATION_SEED):
     """n placements drawn uniformly from the task's region by a fixed generator, each at
-    least MIN_DISTANCE from every fixed evaluation placement (rejection sampling)."""
+    least the task's `validation_distance` from every fixed evaluation placement (rejection sampling)."""
     import numpy as np
     rng = np.random.default_rng(generator_seed)
     low, high = env.task.placement_low, env.task.placement_high
     evals = np.asarray(env.eval_placements)
+    min_distance = env.task.validation_distance
     out = []
     for _ in range(1000 * n):
         p = rng.uniform(low, high)
-        if np.linalg.norm(evals - p, axis=-1).min() >= MIN_DISTANCE:
+        if np.linalg.norm(evals - p, axis=-1).min() >= min_distance:
             out.append(p)
             if len(out) == n:
                 return np.stack(out)
-    raise ValueError(f"could not draw {n} placements {MIN_DISTANCE} m from every evaluation placement")
+    raise ValueError(f"could not draw {n} placements {min_distance} m from every evaluation placement")
 
 
 DISTANCE_BANDS_CM = (0, 4, 6, 8, 12)

@@ -1,0 +1,98 @@
+"""Calibration helpers shared by the arm tasks' tests: the replayed demo with an oracle
+offset, MuJoCo C's replay of MJX actions, and the renderer against MuJoCo's own."""
+import os
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from mujoco import mjx
+
+from envs import render as R
+
+OFFSET_SCALE = 0.2  # the residual's reach used by FISH (the authors' offset scale)
+
+
+def replay_policy(env, demos):
+    """Nearest demo (by placement) replayed open-loop, plus `oracle` (0 or 1) x the oracle
+    offset: the xy servo targets moved toward the demo's shifted by the placement's
+    difference, within the guided subspace (mask) and the residual's reach.
+
+    The flag is an argument of the one compiled program, not two programs."""
+    acts, plc = jnp.asarray(demos.actions), jnp.asarray(demos.placements)
+    s = env.task.step_size
+    demo_ctrl = jnp.cumsum(acts * s, axis=1) - acts * s  # servo targets before step t
+
+    def run(placement, oracle):
+        i = jnp.argmin(jnp.linalg.norm(plc - placement, axis=1))
+        delta = placement - plc[i]
+
+        def policy(state):
+            a_b = acts[i, jnp.minimum(state.t, env.episode_length - 1)]
+            done = state.data.ctrl[:2] - demo_ctrl[i, state.t, :2]
+            off = jnp.clip((delta - done) / (OFFSET_SCALE * s), -1, 1)
+            off = jnp.concatenate([off, jnp.zeros(env.action_size - 2)]) * env.guide_mask
+            return jnp.clip(a_b + OFFSET_SCALE * off * oracle, -1, 1)
+
+        states, _ = env.rollout(policy, placement)
+        return states.success[-1]
+
+    return jax.jit(jax.vmap(run, in_axes=(0, None)))
+
+
+def c_replay(env, placement, actions):
+    """MuJoCo C's replay of `actions` at `placement` (a mocap xy placement): the tip site's
+    and the joints' trajectories [T+1, 3], [T+1, nq]."""
+    m = env.mj_model
+    d = mujoco.MjData(m)
+    d.mocap_pos[0, :2] = np.asarray(placement)
+    mujoco.mj_forward(m, d)
+    tips, qpos = [d.site_xpos[0].copy()], [d.qpos.copy()]
+    lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
+    for a in np.asarray(actions):
+        d.ctrl[:] = np.clip(d.ctrl + env.task.step_size * a, lo, hi)
+        for _ in range(env.task.substeps):
+            mujoco.mj_step(m, d)
+        mujoco.mj_forward(m, d)
+        tips.append(d.site_xpos[0].copy())
+        qpos.append(d.qpos.copy())
+    return np.array(tips), np.array(qpos)
+
+
+def mujoco_renderer(model, h, w):
+    try:
+        r = mujoco.Renderer(model, h, w)
+    except Exception as e:  # no GL available
+        if os.environ.get("CI"):
+            raise
+        pytest.skip(f"MuJoCo renderer unavailable: {e}")
+    r.enable_segmentation_rendering()
+    return r
+
+
+def reference_ids(renderer, data, camera):
+    renderer.update_scene(data, camera=camera)
+    seg = renderer.render()
+    return np.where(seg[..., 1] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 0], -1)
+
+
+def renderer_agreement(mj_model, qpos_list, camera, mocap_list=None, size=84):
+    """Per configuration, the fraction of pixels where our renderer's geom id equals
+    MuJoCo's own segmentation."""
+    mjx_model = mjx.put_model(mj_model)
+    seg = jax.jit(lambda d: R.segmentation(mjx_model, d, camera, size, size))
+    ren = mujoco_renderer(mj_model, size, size)
+    data = mujoco.MjData(mj_model)
+    scores = []
+    for i, q in enumerate(qpos_list):
+        data.qpos[:] = q
+        if mocap_list is not None:
+            data.mocap_pos[:] = mocap_list[i]
+        mujoco.mj_forward(mj_model, data)
+        ref = reference_ids(ren, data, camera)
+        ours = np.asarray(seg(mjx.put_data(mj_model, data)))
+        scores.append((ours == ref).mean())
+        assert len(np.unique(ref)) > 2  # the view is not empty
+    ren.close()
+    return np.array(scores)
