@@ -55,6 +55,10 @@ def load_demos(path: str, env: Env) -> Demos:
         raise ValueError(f"demos file {path!r} is for task {task!r}, not {env.name!r}")
     pix, act, plc, suc = fields["pixels"], fields["actions"], fields["placements"], fields["success"]
     n, t, a = len(act), env.episode_length, env.action_size
+    if act.ndim == 3 and act.shape[2] != a:
+        raise ValueError(f"demos file {path!r}: actions are {act.shape[2]} wide, task {env.name!r} has {a}")
+    if act.ndim == 3 and act.shape[1] != t:
+        raise ValueError(f"demos file {path!r}: episodes of {act.shape[1]} steps, task {env.name!r} has {t}")
     expect = {"pixels": ((n, t + 1) + env.obs_shape, np.uint8), "actions": ((n, t, a), None),
               "success": ((n,), None)}
     for name, (shape, dtype) in expect.items():

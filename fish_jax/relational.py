@@ -40,7 +40,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-__all__ = ["KeypointRoles", "keypoint_roles", "relational_features", "robot_offsets", "robot_offsets_scale"]
+__all__ = ["KeypointRoles", "keypoint_roles", "relational_features", "robot_offsets", "robot_offsets_scale",
+           "robot_offsets_spread"]
 
 # Keypoints displaced by less than this fraction of the largest RMS displacement across the
 # first frames do not vote for the object's group (the robot at home, the background).
@@ -162,3 +163,15 @@ def robot_offsets_scale(demo_feats: jax.Array, roles: KeypointRoles) -> jax.Arra
     demo = robot_offsets(demo_feats, roles)
     n_robot = jnp.maximum(jnp.sum(jnp.any(demo != 0, axis=(0, 1))), 1)
     return jnp.maximum(jnp.sqrt(jnp.sum(demo ** 2) / (demo[..., 0].size * n_robot)), 1e-8)
+
+
+def robot_offsets_spread(first_feats: jax.Array, roles: KeypointRoles) -> jax.Array:
+    """The RMS per robot coordinate of `robot_offsets` about their mean over first frames at
+    several placements [K, 2K]: how far the placement alone moves them (the robot is at home
+    in every first frame).  Against `robot_offsets_scale` it tells a task whose placements
+    span the demo's motion (peg-in-cup) from one whose placements vary by a sliver of it
+    (key insertion: millimetres against a 2.4 cm descent)."""
+    offsets = robot_offsets(first_feats, roles)
+    n_robot = jnp.maximum(jnp.sum(jnp.any(offsets != 0, axis=0)), 1)
+    spread = offsets - offsets.mean(0)
+    return jnp.maximum(jnp.sqrt(jnp.sum(spread ** 2) / (offsets.shape[0] * n_robot)), 1e-8)

@@ -34,7 +34,8 @@ from fish_jax.bc import BCPolicy, pretrain_bc
 from fish_jax.encoder import HEADS, encoder_feature_dim
 from fish_jax.object_location import first_frame_object_keypoints, keypoint_pixel
 from fish_jax.ot import COSTS, auto_reward_scale, ot_rewards
-from fish_jax.relational import KeypointRoles, keypoint_roles, relational_features, robot_offsets, robot_offsets_scale
+from fish_jax.relational import (KeypointRoles, keypoint_roles, relational_features, robot_offsets, robot_offsets_scale,
+                                 robot_offsets_spread)
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
 METHODS = ("fish", "openloop", "vinn", "bc")
@@ -42,6 +43,7 @@ BASES = ("vinn", "openloop", "bc")  # FISH's base policies
 SCHEDULES = ("rounds", "interleaved")
 OT_FEATURES = ("z", "relational")
 AGENT_FEATURES = ("z", "relational", "deviation")
+DEVIATION_SCALES = ("motion", "placements")
 ENCODERS = HEADS + ("identity",)  # "identity": z is the observation itself (no phase 1)
 PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
 
@@ -89,12 +91,13 @@ def round_keys(rng):
     return jax.random.split(rng, 4)
 
 
-def with_demo_deviation(view, demo_views, demo_idx, t):
+def with_demo_deviation(view, demo_views, demo_idx, t, scale=1.0):
     """view [..., F] -> [..., 2F]: the view beside its deviation from demo `demo_idx`'s view at
-    step `t` (demo_views [N, T+1, F]; demo_idx and t integer arrays broadcast against view's
-    leading axes).  With the open-loop base, which replays that demo, the deviation is what
-    the residual must undo: zero while the rollout looks like the demo at the same step."""
-    return jnp.concatenate([view, view - demo_views[demo_idx, t]], -1)
+    step `t`, divided by `scale` (demo_views [N, T+1, F]; demo_idx and t integer arrays
+    broadcast against view's leading axes).  With the open-loop base, which replays that
+    demo, the deviation is what the residual must undo: zero while the rollout looks like
+    the demo at the same step."""
+    return jnp.concatenate([view, (view - demo_views[demo_idx, t]) / scale], -1)
 
 
 def scale_action_tiles(ddpg_config: ddpg.DDPGConfig, agent_dim: int) -> ddpg.DDPGConfig:
@@ -147,6 +150,11 @@ class TrainConfig:
     # the robot keypoints' offsets from the placed object's, at unit RMS over the demo
     # frames (fish_jax.relational.robot_offsets / robot_offsets_scale; roles read off the demos).
     agent_features: str = struct.field(pytree_node=False, default="z")
+    # With agent_features="deviation", what the deviation is divided by: "motion" (the
+    # view's own unit, the demo motion's RMS) or "placements" (the spread that the
+    # placement alone gives the first frames' views, so that a task whose object moves by
+    # millimetres gets unit-scale deviations too; fish_jax.relational.robot_offsets_spread).
+    deviation_scale: str = struct.field(pytree_node=False, default="motion")
     frames: int = struct.field(pytree_node=False, default=2000)
     parallel_envs: int = struct.field(pytree_node=False, default=10)
     seed_frames: int = struct.field(pytree_node=False, default=260)
@@ -209,6 +217,7 @@ class Context:
     roles: KeypointRoles | None = None  # ot_features="relational" or agent_features != "z"
     offsets_scale: jax.Array | None = None  # agent_features != "z": the robot offsets' RMS over the demos
     demo_agent_views: jax.Array | None = None  # agent_features="deviation": [N, T+1, D]
+    deviation_scale: jax.Array | float = 1.0  # agent_features="deviation": what the deviation is divided by
 
 
 class Program(NamedTuple):
@@ -270,6 +279,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError("ot_features='relational' needs the keypoint encoder (encoder='keypoints') and no ot_dims")
     if config.agent_features not in AGENT_FEATURES:
         raise ConfigError(f"unknown agent features {config.agent_features!r}; valid: {', '.join(AGENT_FEATURES)}")
+    if config.deviation_scale not in DEVIATION_SCALES:
+        raise ConfigError(f"unknown deviation scale {config.deviation_scale!r}; valid: {', '.join(DEVIATION_SCALES)}")
     if config.agent_features != "z" and config.encoder != "keypoints":
         raise ConfigError(f"agent_features={config.agent_features!r} needs the keypoint encoder")
     if config.bc_object_weight > 0:
@@ -326,13 +337,17 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         demo_feats = encode(bc_params, demo_pixels)  # [N, T+1, D]
         keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
         frames = first_round_frames(k_run)
-        roles = roles_for(config, demo_feats, encode(bc_params, frames), demo_pixels, frames)  # once, not per step
+        first_feats = encode(bc_params, frames)
+        roles = roles_for(config, demo_feats, first_feats, demo_pixels, frames)  # once, not per step
         offsets_scale = demo_agent_views = None
+        deviation_scale = jnp.ones(())
         if config.agent_features in ("relational", "deviation"):
             offsets_scale = robot_offsets_scale(demo_feats, roles)
             if config.agent_features == "deviation":
                 demo_agent_views = robot_offsets(demo_feats, roles) / offsets_scale
-        return Context(bc_params, demo_feats, keys, values, roles, offsets_scale, demo_agent_views)
+                if config.deviation_scale == "placements":
+                    deviation_scale = robot_offsets_spread(first_feats, roles) / offsets_scale
+        return Context(bc_params, demo_feats, keys, values, roles, offsets_scale, demo_agent_views, deviation_scale)
 
     def agent_view(ctx, z, t, demo_idx):
         """What the actor and critic see: z or its relational view (with "deviation", beside its
@@ -341,7 +356,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
             return z
         view = robot_offsets(z, ctx.roles) / ctx.offsets_scale
         if config.agent_features == "deviation":
-            return with_demo_deviation(view, ctx.demo_agent_views, demo_idx, t)
+            return with_demo_deviation(view, ctx.demo_agent_views, demo_idx, t, ctx.deviation_scale)
         return view
 
     def base_action(ctx, z, t, demo_idx):

@@ -5,7 +5,7 @@ import json
 def test_bench_quick(tmp_path):
     from experiments.benchmarks.bench import main
     res = main(["--quick", "--out", str(tmp_path)])
-    for name in ("render", "env", "ot", "encoder", "seeds", "round"):
+    for name in ("render", "env", "env_key_insertion", "ot", "encoder", "seeds", "round"):
         assert name in res
     assert (tmp_path / "BENCHMARKS_quick.md").read_text().startswith("# Benchmarks")
     data = json.loads((tmp_path / "benchmarks_quick.json").read_text())

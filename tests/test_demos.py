@@ -18,7 +18,8 @@ def test_roundtrip(tmp_path, peg_env, peg_demos):
     (lambda d: d._replace(task="other"), "for task"),
     (lambda d: d._replace(pixels=d.pixels[:, :-1]), "pixels has shape"),
     (lambda d: d._replace(pixels=d.pixels.astype(np.float32)), "dtype"),
-    (lambda d: d._replace(actions=d.actions[..., :2]), "actions has shape"),
+    (lambda d: d._replace(actions=d.actions[..., :2]), "actions are 2 wide, task 'peg_in_cup' has 3"),
+    (lambda d: d._replace(actions=d.actions[:, :15], pixels=d.pixels[:, :16]), "episodes of 15 steps, task 'peg_in_cup' has 20"),
     (lambda d: d._replace(actions=d.actions * 5), "bounds"),
     (lambda d: d._replace(placements=d.placements + 1.0), "outside"),
 ])

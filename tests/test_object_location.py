@@ -29,6 +29,29 @@ def test_first_frame_object_pixels_finds_each_square():
     np.testing.assert_allclose(px, expect, atol=1e-4)
 
 
+def test_an_object_moved_by_less_than_its_size_is_registered_not_averaged():
+    """A 14-pixel square with a dark slot, moved by up to 3 pixels: the median shows it,
+    the difference centroid moves less far (0.85 here), the registration follows it (to 0.35 px:
+    the median of hard-edged squares is not quite one of them)."""
+    shifts = np.array([[0, 0], [2, -1], [-3, 1], [1, 3], [-2, -2], [3, 2], [-1, -3], [0, 2], [2, 0]])
+    pix = np.full((len(shifts), H, H, 3), 40, np.uint8)
+    pix[:, 2:6, 10:22] = 120  # the robot, still
+    for i, (dy, dx) in enumerate(shifts):
+        r, c = 10 + dy, 9 + dx
+        pix[i, r:r + 14, c:c + 14] = (220, 220, 225)
+        pix[i, r + 6:r + 8, c + 3:c + 11] = 10
+    px = np.asarray(first_frame_object_pixels(jnp.asarray(pix)))
+    moved = px - px.mean(0)
+    np.testing.assert_allclose(moved, shifts[:, ::-1] - shifts[:, ::-1].mean(0), atol=0.35)
+    assert 0.9 < np.polyfit(shifts[:, 1], px[:, 0], 1)[0] < 1.1
+    # what the difference centroid alone gives: less than the motion
+    from fish_jax.object_location import _difference_centroids
+    f = jnp.asarray(pix, jnp.float32)
+    centroids = np.asarray(_difference_centroids(f, jnp.median(f, 0), 0.1)[0])
+    slope = np.polyfit(shifts[:, 1], centroids[:, 0], 1)[0]
+    assert slope < 0.9
+
+
 def test_first_frame_object_pixels_rejects_too_few_frames():
     with pytest.raises(ValueError, match="K >= 3"):
         first_frame_object_pixels(jnp.zeros((2, H, H, 3), jnp.uint8))

@@ -88,7 +88,7 @@ XML = f"""
   <worldbody>
     <light name="sun" pos="0.3 -0.4 1.2" dir="-0.25 0.33 -1" directional="true" diffuse="0.6 0.6 0.6"/>
     <geom name="table" type="plane" size="0.3 0.3 0.02" rgba="0.55 0.45 0.35 1"/>
-    <camera name="front" pos="0 -0.06 0.139" xyaxes="1 0 0 0 0.866 0.5" fovy="28"/>
+    <camera name="front" pos="0 -0.041 0.1478" xyaxes="1 0 0 0 0.940 0.342" fovy="16"/>
     <body name="lock" mocap="true" pos="0 0 0">
         <geom name="lock_body" type="box" size="0.014 0.01 {FACE_HEIGHT / 2 - 0.0005:.5f}"
               pos="0 0 {FACE_HEIGHT / 2 - 0.0005:.5f}" rgba="0.2 0.35 0.6 1"/>
@@ -214,6 +214,7 @@ class KeyInsertion(Task):
         return -(lateral + jnp.abs(z - INSERT_HEIGHT) + 2.0 * climb)
 
     def state_features(self, mjx_model, data, placement):
-        """Tip xyz, lock xy and the tip's horizontal offset from the slot, in centimetres."""
+        """Tip xyz (from home), lock xy and the tip's horizontal offset from the slot, in
+        millimetres: the placements span +-3."""
         tip = tip_position(data)
-        return 100.0 * jnp.concatenate([tip - jnp.asarray(HOME_TIP), placement, tip[:2] - placement])
+        return 1000.0 * jnp.concatenate([tip - jnp.asarray(HOME_TIP), placement, tip[:2] - placement])

@@ -7,6 +7,7 @@ several repetitions, with min and max).  `--quick` runs everything at a small si
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import platform
@@ -93,13 +94,21 @@ def bench_render(quick: bool) -> dict:
     return res
 
 
-def bench_env(quick: bool) -> dict:
+ENV_TASKS = ("peg_in_cup", "key_insertion")  # the scenes whose step cost is measured
+
+
+def env_key(task: str) -> str:
+    """The results' key of a task's step cost: "env" for peg-in-cup, "env_<task>" for the others."""
+    return "env" if task == ENV_TASKS[0] else f"env_{task}"
+
+
+def bench_env(quick: bool, task: str = "peg_in_cup") -> dict:
     import mujoco
     import envs
-    env = envs.make("peg_in_cup")
+    env = envs.make(task)
     reps = 2 if quick else 5
     batches = (4,) if quick else (1, 4, 16, 64, 256)  # quick: one compile, the harness only
-    res = {"task": "peg_in_cup", "substeps": env.task.substeps, "jax_ms_per_env_step": {}}
+    res = {"task": task, "substeps": env.task.substeps, "jax_ms_per_env_step": {}}
     steps = 5
     ren, err = _mujoco_renderer(env.mj_model, env.image_size)
     m = env.mj_model
@@ -359,10 +368,11 @@ def goal_status(results: dict) -> list[str]:
         best = max((v, b) for b, v in r["speedup_vs_mujoco"].items() if b != "1")
         out.append(f"- Rendering >= 25x MuJoCo's renderer batched: {verdict(best[0] >= 25)}: "
                    f"{best[0]:.1f}x at best (batch {best[1]}).")
-    e = results.get("env")
-    if e and "64" in e.get("speedup_vs_c_loop", {}):
-        v = e["speedup_vs_c_loop"]["64"]
-        out.append(f"- Environment pipeline >= 2x the C loop at batch 64: {verdict(v >= 2)}: {v:.1f}x.")
+    for task in ENV_TASKS:
+        e = results.get(env_key(task))
+        if e and "64" in e.get("speedup_vs_c_loop", {}):
+            v = e["speedup_vs_c_loop"]["64"]
+            out.append(f"- Environment pipeline ({task}) >= 2x the C loop at batch 64: {verdict(v >= 2)}: {v:.1f}x.")
     o = results.get("ot")
     if o and "speedup_vs_pot" in o["by_T"].get("25", {}):
         v = o["by_T"]["25"]["speedup_vs_pot"]
@@ -394,9 +404,11 @@ def markdown(results: dict, notes: str = "") -> str:
         for b, t in r["jax_ms_per_frame"].items():
             L.append(f"| {b} | {fmt(t)} | {r.get('speedup_vs_mujoco', {}).get(b, float('nan')):.1f}x |")
         L += ["", f"MuJoCo renderer: {fmt(r['mujoco_ms_per_frame']) if 'mujoco_ms_per_frame' in r else r.get('mujoco_skipped')} ms per frame.", ""]
-    e = results.get("env")
-    if e:
-        L += ["## Environment pipeline (physics substeps + render), ms per env-step", "",
+    for task in ENV_TASKS:
+        e = results.get(env_key(task))
+        if not e:
+            continue
+        L += [f"## Environment pipeline, {task} (physics substeps + render), ms per env-step", "",
               "| batch | JAX (MJX + renderer) | speedup vs C loop |", "|---|---|---|"]
         for b, t in e["jax_ms_per_env_step"].items():
             L.append(f"| {b} | {fmt(t)} | {e.get('speedup_vs_c_loop', {}).get(b, float('nan')):.2f}x |")
@@ -472,7 +484,7 @@ def markdown(results: dict, notes: str = "") -> str:
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m experiments.benchmarks.bench", description=__doc__)
     p.add_argument("--quick", action="store_true", help="small sizes (for the test suite)")
-    p.add_argument("--only", default=None, help="comma list of: render,env,ot,encoder,seeds,round (writes "
+    p.add_argument("--only", default=None, help="comma list of: render,env,env_key_insertion,ot,encoder,seeds,round (writes "
                    "benchmarks_partial.json and BENCHMARKS_partial.md; the full run's files stay)")
     p.add_argument("--out", default=None, help="directory for the JSON and markdown (default: repo root)")
     p.add_argument("--e2e", action="store_true", help="FISH end to end (5 seeds) instead of 1-5")
@@ -497,11 +509,11 @@ def main(argv=None):
             json.dump(res, f, indent=2)
         print(json.dumps(res["timing_s"], indent=1))
         return res
-    names = ["render", "env", "ot", "encoder", "seeds", "round"]
+    names = ["render", *map(env_key, ENV_TASKS), "ot", "encoder", "seeds", "round"]
     if args.only:
         names = [n for n in args.only.split(",") if n]
-    fns = {"render": bench_render, "env": bench_env, "ot": bench_ot, "encoder": bench_encoder, "seeds": bench_seeds,
-           "round": bench_round}
+    fns = {"render": bench_render, "ot": bench_ot, "encoder": bench_encoder, "seeds": bench_seeds, "round": bench_round,
+           **{env_key(t): functools.partial(bench_env, task=t) for t in ENV_TASKS}}
     results = {"machine": machine_info(), "quick": args.quick}
     # A partial run (--only) must not replace the full run's files: its own, printed too.
     tag = "_quick" if args.quick else ("_partial" if args.only else "")
