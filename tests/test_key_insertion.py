@@ -113,3 +113,18 @@ def test_dense_reward_is_minus_the_tips_path():
         reward(0.001, -0.002 + ki.TOLERANCE[1], above), abs=1e-6)
     # below the face beside the slot is worse than resting on it
     assert reward(0.001, 0.0, ki.FACE_HEIGHT - 0.002) < reward(0.001, 0.0, ki.FACE_HEIGHT + 0.001)
+
+
+def test_first_frames_locate_the_lock_to_half_a_pixel(key_env):
+    """The lock moves by less than its size, so its first-frame location is registered
+    (fish_jax.object_location): affine in the placement to 0.5 px RMS, at the camera's
+    2.5 px per mm along x."""
+    from fish_jax.object_location import first_frame_object_pixels
+    placements = key_env.sample_placements(jax.random.PRNGKey(5), 24)
+    frames = jax.jit(jax.vmap(lambda p: key_env.reset(jax.random.PRNGKey(0), p).obs))(placements)
+    px = np.asarray(first_frame_object_pixels(frames))
+    a = np.concatenate([np.asarray(placements), np.ones((24, 1))], 1)
+    coef = np.linalg.lstsq(a, px, rcond=None)[0]
+    rms = np.sqrt(((px - a @ coef) ** 2).mean(0))
+    assert rms.max() < 0.5, rms
+    assert 2.2 < coef[0, 0] / 1000 < 2.8  # pixels per mm along x

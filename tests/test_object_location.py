@@ -120,3 +120,17 @@ def test_object_term_needs_the_keypoint_encoder():
     with pytest.raises(ValueError, match="keypoint encoder"):
         pretrain_bc(jax.random.PRNGKey(0), BCPolicy(action_dim=2), jnp.zeros((1, 3, H, H, 3), jnp.uint8),
                     jnp.zeros((1, 2, 2)), steps=1, object_frames=jnp.zeros((4, H, H, 3), jnp.uint8), object_weight=1.0)
+
+
+def test_peg_in_cup_first_frames_keep_the_difference_centroids(peg_env):
+    """The cup moves further than its size: the registration explains almost nothing and
+    the locations are the difference centroids, bit for bit."""
+    from fish_jax.object_location import _difference_centroids, _registered_shifts
+    placements = peg_env.sample_placements(jax.random.PRNGKey(3), 12)
+    frames = jax.jit(jax.vmap(lambda p: peg_env.reset(jax.random.PRNGKey(0), p).obs))(placements)
+    f = frames.astype(jnp.float32)
+    median = jnp.median(f, 0)
+    centroids, varying = _difference_centroids(f, median, 0.1)
+    _, explained = _registered_shifts(f, median, varying, 16)
+    assert float(jnp.median(explained)) < 0.05
+    np.testing.assert_array_equal(np.asarray(first_frame_object_pixels(frames)), np.asarray(centroids))

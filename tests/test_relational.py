@@ -4,7 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from fish_jax.relational import keypoint_roles, relational_features, robot_offsets, robot_offsets_scale
+from fish_jax.relational import keypoint_roles, relational_features, robot_offsets, robot_offsets_scale, robot_offsets_spread
 
 
 def _z(kp):
@@ -105,6 +105,19 @@ def test_robot_offsets_scale_gives_unit_rms_on_the_demo_frames():
     np.testing.assert_allclose(np.sqrt(np.mean(demo[..., [0, 1, 6, 7]] ** 2)), 1.0, rtol=1e-5)  # robot coords
     raw = np.asarray(robot_offsets(z, roles))
     np.testing.assert_allclose(demo * np.sqrt(np.mean(raw[..., [0, 1, 6, 7]] ** 2)), raw, atol=1e-5)
+
+
+def test_robot_offsets_spread_is_the_rms_about_the_first_frames_mean():
+    """First frames: the robot at home, the object moved by d; the offsets move by -d."""
+    z = _z(_demos())
+    roles = keypoint_roles(z)
+    home = np.asarray(_demos())[0, 0]  # [K, 2]
+    d = np.array([[0.1, 0.0], [-0.1, 0.0], [0.0, 0.2], [0.0, -0.2]])
+    kp = np.repeat(home[None], 4, 0)
+    obj = np.asarray(roles.object) > 0.1
+    kp[:, obj] += d[:, None]
+    spread = float(robot_offsets_spread(_z(jnp.asarray(kp)), roles))
+    np.testing.assert_allclose(spread, np.sqrt((d ** 2).mean()), rtol=1e-4)
 
 
 def test_several_demos_reject_an_object_keypoint_that_leaves_the_object():

@@ -91,6 +91,9 @@ def test_demo_deviation_is_zero_on_the_demos_own_frames_and_broadcasts():
     out = with_demo_deviation(views, demo_views, idx[:, None], jnp.arange(5)[None])
     assert out.shape == (3, 5, 8)
     np.testing.assert_allclose(out[..., 4:], 1.0, rtol=1e-6)
+    halved = with_demo_deviation(views, demo_views, idx[:, None], jnp.arange(5)[None], 2.0)
+    np.testing.assert_array_equal(halved[..., :4], out[..., :4])
+    np.testing.assert_allclose(halved[..., 4:], 0.5, rtol=1e-6)
 
 
 def test_deviation_view_doubles_the_agent_input(peg_env, peg_demos):

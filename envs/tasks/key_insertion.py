@@ -17,8 +17,11 @@ Guided offsets 0.3 x and y (the authors' key mask): the lock's placement range i
 6 x 6 mm and the slot is longer along x, so x needs the smaller correction.
 Success (final step): the tip's centre more than 5 mm below the face (a key resting on
 the face has its centre 0.25 mm above it) and within the slot's outline.
-The camera looks down at 60 degrees from 11 cm, about 0.6 mm per pixel at 84 x 84, so
-the keyhole is about 15 x 3 pixels and the tolerance along y about a pixel.
+The camera looks down at 70 degrees from 12 cm with a 16 degree field: 2.5 pixels per
+millimetre at 84 x 84, so the keyhole is about 26 x 5 pixels and the tolerance 4 pixels
+along x, 2.5 along y.  Framed for the slot, as a close camera on the real arm would be;
+looking down at 60 degrees, a key resting in front of the slot looked much like one in
+it, and the OT reward ranked them worse (docs/key-insertion.md).
 """
 from __future__ import annotations
 
@@ -117,7 +120,7 @@ XML = f"""
                 group="3" contype="1" conaffinity="1" mass="0.002"/>
           <geom name="tip_right" type="sphere" size="{TIP_RADIUS}" pos="{TIP_HALF_LENGTH} 0 -{TIP_BELOW_GRIPPER:.5f}"
                 group="3" contype="1" conaffinity="1" mass="0.002"/>
-          <site name="tip" pos="0 0 -{TIP_BELOW_GRIPPER:.5f}"/>
+          <site name="tip" pos="0 0 -{TIP_BELOW_GRIPPER:.5f}" group="4"/>
         </body>
       </body>
     </body>
