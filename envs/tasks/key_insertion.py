@@ -16,12 +16,12 @@ step), added to the position targets of the three slide servos.  15 steps per ep
 Guided offsets 0.3 x and y (the authors' key mask): the lock's placement range is
 6 x 6 mm and the slot is longer along x, so x needs the smaller correction.
 Success (final step): the tip's centre more than 5 mm below the face (a key resting on
-the face has its centre 0.25 mm above it) and within the slot's outline.
+the face has its centre about 0.2 mm above it) and within the slot's outline.
 The camera looks down at 70 degrees from 12 cm with a 16 degree field: 2.5 pixels per
 millimetre at 84 x 84, so the keyhole is about 26 x 5 pixels and the tolerance 4 pixels
-along x, 2.5 along y.  Framed for the slot, as a close camera on the real arm would be;
-looking down at 60 degrees, a key resting in front of the slot looked much like one in
-it, and the OT reward ranked them worse (docs/key-insertion.md).
+along x, 2.5 along y.  Framed for the slot: looking down at 60 degrees, a key resting in
+front of the slot looked much like one in it, and the OT reward ranked them worse
+(docs/key-insertion.md).
 """
 from __future__ import annotations
 
