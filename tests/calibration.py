@@ -14,6 +14,15 @@ from envs import render as R
 OFFSET_SCALE = 0.2  # the residual's reach used by FISH (the authors' offset scale)
 
 
+def expert_rollouts(env, n_sampled):
+    """The expert on the eval placements then `n_sampled` sampled ones (key 7), in one batch
+    (one compile): (placements, states, actions)."""
+    placements = jnp.concatenate([jnp.asarray(env.eval_placements),
+                                  env.sample_placements(jax.random.PRNGKey(7), n_sampled)])
+    states, actions = jax.jit(jax.vmap(lambda p: env.rollout(env.expert_action, p)))(placements)
+    return placements, states, actions
+
+
 def replay_policy(env, demos):
     """Nearest demo (by placement) replayed open-loop, plus `oracle` (0 or 1) x the oracle
     offset: the xy servo targets moved toward the demo's shifted by the placement's

@@ -8,16 +8,13 @@ import pytest
 
 import envs
 from envs.tasks import peg_in_cup as pic
-from tests.calibration import c_replay, replay_policy
+from tests.calibration import c_replay, expert_rollouts, replay_policy
 
 
 @pytest.fixture(scope="module")
 def expert_runs(peg_env):
-    """The expert on the eval placements then 50 sampled ones, in one batch (one compile)."""
-    placements = jnp.concatenate([jnp.asarray(peg_env.eval_placements),
-                                  peg_env.sample_placements(jax.random.PRNGKey(7), 50)])
-    states, actions = jax.jit(jax.vmap(lambda p: peg_env.rollout(peg_env.expert_action, p)))(placements)
-    return placements, states, actions
+    """The expert on the eval placements then 50 sampled ones."""
+    return expert_rollouts(peg_env, 50)
 
 
 def test_expert_succeeds_everywhere(expert_runs, peg_demos):

@@ -11,7 +11,7 @@ import pytest
 import envs
 from envs.demos import collect_demos
 from envs.tasks import key_insertion as ki
-from tests.calibration import c_replay, renderer_agreement, replay_policy
+from tests.calibration import c_replay, expert_rollouts, renderer_agreement, replay_policy
 
 
 @pytest.fixture(scope="module")
@@ -21,11 +21,8 @@ def key_env():
 
 @pytest.fixture(scope="module")
 def expert_runs(key_env):
-    """The expert on the eval placements then 30 sampled ones, in one batch (one compile)."""
-    placements = jnp.concatenate([jnp.asarray(key_env.eval_placements),
-                                  key_env.sample_placements(jax.random.PRNGKey(7), 30)])
-    states, actions = jax.jit(jax.vmap(lambda p: key_env.rollout(key_env.expert_action, p)))(placements)
-    return placements, states, actions
+    """The expert on the eval placements then 30 sampled ones."""
+    return expert_rollouts(key_env, 30)
 
 
 def test_task_facts(key_env):

@@ -27,12 +27,10 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
 
-from envs.core import Task
+from envs.tasks.gantry import GantryTask, tip_position
 
 STEP_SIZE = 0.003  # metres per unit action per step
 FACE_HEIGHT = 0.03  # the lock's top face
@@ -148,10 +146,6 @@ EVAL_PLACEMENTS = np.array([
 ])
 
 
-def tip_position(data: mjx.Data) -> jax.Array:
-    return data.site_xpos[0]
-
-
 def _tip_offset(data, placement):
     """The tip's (x, y) offset from the slot's centre and its height."""
     tip = tip_position(data)
@@ -159,7 +153,7 @@ def _tip_offset(data, placement):
 
 
 @dataclasses.dataclass(frozen=True)
-class KeyInsertion(Task):
+class KeyInsertion(GantryTask):
     name: str = "key_insertion"
     xml: str = XML
     camera: str = "front"
@@ -176,14 +170,6 @@ class KeyInsertion(Task):
     # peg-in-cup's 2 cm is about its cup's inner radius
     validation_distance: float = float(TOLERANCE.min())
     step_size: float = STEP_SIZE
-
-    def apply_placement(self, mj_model, mjx_model, data, placement):
-        lock = jnp.concatenate([placement, jnp.zeros(1)])
-        return data.replace(mocap_pos=data.mocap_pos.at[0].set(lock))
-
-    def action_to_ctrl(self, mjx_model, data, action):
-        lo, hi = mjx_model.actuator_ctrlrange[:, 0], mjx_model.actuator_ctrlrange[:, 1]
-        return jnp.clip(data.ctrl + self.step_size * action, lo, hi)
 
     def success(self, mjx_model, data, placement):
         dxy, z = _tip_offset(data, placement)

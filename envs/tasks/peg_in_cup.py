@@ -14,12 +14,10 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax
 import jax.numpy as jnp
 import numpy as np
-from mujoco import mjx
 
-from envs.core import Task
+from envs.tasks.gantry import GantryTask, tip_position
 
 STEP_SIZE = 0.04  # metres per unit action per step
 HOME_TIP = np.array([0.0, 0.0, 0.17])  # peg tip at qpos = 0
@@ -118,12 +116,8 @@ EVAL_PLACEMENTS = np.array([
 ])
 
 
-def tip_position(data: mjx.Data) -> jax.Array:
-    return data.site_xpos[0]
-
-
 @dataclasses.dataclass(frozen=True)
-class PegInCup(Task):
+class PegInCup(GantryTask):
     name: str = "peg_in_cup"
     xml: str = XML
     camera: str = "front"
@@ -138,14 +132,6 @@ class PegInCup(Task):
     base_policy: str = "vinn"
     extra_cameras: tuple = (("side", SIDE_CAMERA),)
     step_size: float = STEP_SIZE
-
-    def apply_placement(self, mj_model, mjx_model, data, placement):
-        cup = jnp.concatenate([placement, jnp.zeros(1)])
-        return data.replace(mocap_pos=data.mocap_pos.at[0].set(cup))
-
-    def action_to_ctrl(self, mjx_model, data, action):
-        lo, hi = mjx_model.actuator_ctrlrange[:, 0], mjx_model.actuator_ctrlrange[:, 1]
-        return jnp.clip(data.ctrl + self.step_size * action, lo, hi)
 
     def success(self, mjx_model, data, placement):
         tip = tip_position(data)
