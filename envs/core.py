@@ -125,7 +125,7 @@ class Env:
         mj_model.opt.ls_iterations = ls_iterations
         mj_model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_EULERDAMP)
         self.mj_model = mj_model
-        self.mjx_model = mjx.put_model(mj_model)
+        self.mjx_model = mjx.put_model(mj_model, device=jax.local_devices()[0])  # MJX's default is process 0's
         self.camera = task.camera
         self.camera_id = renderer.camera_id(self.mjx_model, task.camera)
         # Cameras side by side in one image: each is rendered at the full image size and

@@ -34,8 +34,10 @@ def collect_demos(env: Env, placements=None) -> Demos:
 
 def save_demos(path: str, demos: Demos) -> None:
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    np.savez_compressed(path, pixels=demos.pixels, actions=demos.actions, placements=demos.placements,
+    tmp = path + ".tmp.npz"  # written beside and renamed: a reader never sees half a file
+    np.savez_compressed(tmp, pixels=demos.pixels, actions=demos.actions, placements=demos.placements,
                         success=demos.success, task=np.array(demos.task))
+    os.replace(tmp, path)
 
 
 def load_demos(path: str, env: Env) -> Demos:

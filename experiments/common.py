@@ -55,7 +55,8 @@ def get_demos(env: Env, path: str | None = None, cache_dir: str = DEFAULT_CACHE)
     if os.path.exists(cached):
         return load_demos(cached, env)
     demos = collect_demos(env)
-    save_demos(cached, demos)
+    if jax.process_index() == 0:  # of several processes, one writes
+        save_demos(cached, demos)
     return demos
 
 
@@ -81,7 +82,13 @@ def demos_digest(demos) -> str:
 
 def _checkpointer():
     import orbax.checkpoint as ocp
-    return ocp.StandardCheckpointer()
+    if jax.process_count() == 1:
+        return ocp.StandardCheckpointer()
+    # Of several processes, each reads and writes host arrays on its own (process 0
+    # writes): no barriers with the others.
+    me = jax.process_index()
+    return ocp.StandardCheckpointer(multiprocessing_options=ocp.options.MultiprocessingOptions(
+        primary_host=me, active_processes={me}))
 
 
 def save_tree(path: str, tree, meta: dict | None = None) -> None:

@@ -16,11 +16,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from experiments import common, plots
+from experiments import common, devices, plots
 from experiments.reward_check import (N_PERTURBED, N_PLACEMENTS, make_reward_check, plot as plot_reward_check,
                                       rollouts_per_check, summarize)
 from experiments.diagnostics.state import state_overrides
 from fish_jax.recipes import make_config
+from fish_jax.sharding import over_seeds, pad_seeds, padded_count, put_seeds, seed_sharding, to_host
 from fish_jax.train import TrainConfig, make_train
 
 # Compiled programs kept for the life of the process, keyed by everything that shapes
@@ -97,25 +98,32 @@ def _progress(msg):
     sys.stderr.flush()
 
 
-def bc_progress_printer(n_seeds: int, steps: int, t0: float, at_a_time: int = 1):
+def bc_progress_printer(n_seeds: int, steps: int, t0: float, at_a_time: int = 1, runs: int | None = None,
+                        quiet: bool = False):
     """The progress line of phase 1 (`Program.pretrain`'s callback, called every k steps of
     some seed, from any thread): seeds, steps done over all seeds, elapsed time and the time
     left at the rate since the first report of every seed running at once (which excludes
     the compile). Each report is one seed's next k steps; k is the first step reported.
     The estimate takes `at_a_time` seeds to run to the end, so when the seed count is not a
     multiple of it, it reads low (up to about a quarter, 5 seeds 2 at a time) until the
-    last seed runs alone."""
+    last seed runs alone. `runs` (default `n_seeds`) counts the seed programs that report,
+    padding copies included (each report then counts n_seeds / runs of its steps); `quiet`
+    reports nothing (a process other than the one that prints)."""
     if at_a_time < 1:
         raise ValueError(f"at_a_time must be >= 1, got {at_a_time}")
+    share = n_seeds / (runs or n_seeds)
     lock = threading.Lock()
     seen = {"done": 0, "reports": 0, "every": None, "first": None, "left": None}
     total = n_seeds * steps
 
     def report(step):
+        if quiet:
+            return
         with lock:
             now = time.time()
             seen["every"] = seen["every"] or int(step)
-            seen["done"] = done = min(total, seen["done"] + seen["every"])
+            seen["done"] = min(total, seen["done"] + seen["every"] * share)
+            done = int(round(seen["done"]))
             seen["reports"] += 1
             if seen["first"] is None and seen["reports"] >= min(at_a_time, n_seeds):
                 seen["first"] = (done, now)
@@ -128,52 +136,6 @@ def bc_progress_printer(n_seeds: int, steps: int, t0: float, at_a_time: int = 1)
             _progress(f"phase 1: BC pretraining, {n_seeds} seed(s), {at_a_time} at a time, {done}/{total} steps  "
                       f"[{(now - t0) / 60:.1f} min" + (f", ~{left / 60:.1f} min left]" if left is not None else "]"))
     return report
-
-
-def map_on_threads(fn, items, workers: int, interrupt_note: str | None = None) -> list:
-    """[fn(x) for x in items], `workers` at a time on daemon threads (a compiled JAX program
-    runs outside the GIL), in order. After an error, or a KeyboardInterrupt in the caller,
-    no item starts; the running ones finish (a process that exits while XLA runs a program
-    aborts), `interrupt_note` is printed on an interrupt, and the exception is raised."""
-    results, errors = [None] * len(items), []
-    queue = list(enumerate(items))[::-1]
-    lock, stop = threading.Lock(), threading.Event()
-    n = max(1, min(workers, len(items)))
-    began, exited = [threading.Event() for _ in range(n)], [threading.Event() for _ in range(n)]
-
-    def work(w):
-        began[w].set()  # before the first look at `stop`: the caller relies on this order
-        try:
-            while not stop.is_set():
-                with lock:
-                    if not queue:
-                        return
-                    i, x = queue.pop()
-                try:
-                    results[i] = fn(x)
-                except BaseException as e:  # noqa: BLE001 - handed to the caller
-                    errors.append(e)
-                    stop.set()
-        finally:
-            exited[w].set()
-    # Waits are on events, not Thread.join: CPython 3.11 marks a thread stopped when a
-    # KeyboardInterrupt cuts its join short, so a second join would return at once.
-    try:
-        for w in range(n):
-            threading.Thread(target=work, args=(w,), daemon=True).start()
-        for e in exited:
-            e.wait()
-    except BaseException:
-        stop.set()
-        if interrupt_note:
-            sys.stderr.write(interrupt_note + "\n")
-        for b, e in zip(began, exited):
-            if b.is_set():  # one that had not begun sees `stop` and takes no item
-                e.wait()
-        raise
-    if errors:
-        raise errors[0]
-    return results
 
 
 def build_config(args, env) -> TrainConfig:
@@ -217,12 +179,10 @@ def config_record(args, cfg: TrainConfig, demos) -> dict:
     return json.loads(json.dumps(rec, default=float))
 
 
-# Phase 1 trains this many seeds at a time, one thread each (measured on 2 cores).
-BC_SEEDS_AT_A_TIME = 2
-
-
-def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
-    """BC params per seed, from the cache where present (keyed by task, seed, recipe, demos)."""
+def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir, mesh):
+    """BC params per seed (host arrays, stacked), from the cache where present (keyed by
+    task, seed, recipe, demos); the missing seeds trained as many at a time as the mesh
+    has devices, one per device, each cached when its group is done."""
     digest = common.demos_digest(demos)
     variant = "" if cfg.encoder == "dense" else f"_{cfg.encoder}"  # the paper's recipe keeps the old names
     variant += f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else ""
@@ -232,59 +192,71 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir):
              for s in seeds]
     missing = [i for i, p in enumerate(paths) if not os.path.exists(p)]
     like = jax.eval_shape(program.pretrain, k_bc[0])
+    trained = {}
     if missing:
         t0 = time.time()
-        _progress(f"phase 1: BC pretraining {len(missing)} seed(s), {cfg.bc_steps} steps ...")
-        # One compiled single-seed program, run for two seeds at a time on two threads: one
-        # seed's BC gains little from the second core (1.26x one core's speed), so five seeds
-        # two at a time take 0.74x the time of five in turn, each seed's result bitwise the
-        # same (docs/phase1-threads.md; three or five at a time were no faster).  Not
-        # vmapped: under vmap an encoder chunk holds every seed's images, past the cache it
-        # is sized for.
-        workers = min(len(missing), BC_SEEDS_AT_A_TIME)
-        printer = bc_progress_printer(len(missing), cfg.bc_steps, t0, workers)
-        train_one = jax.jit(lambda k: program.pretrain(k, printer)).lower(k_bc[0]).compile()
-
-        save_lock = threading.Lock()  # one orbax save at a time (its thread safety is not documented)
-
-        def train_and_cache(i):  # each seed cached when done: an interrupt keeps every finished seed
-            params, losses = jax.block_until_ready(train_one(k_bc[i]))
-            with save_lock:
-                common.save_tree(paths[i], (params, losses), {"seed": seeds[i], "bc_steps": cfg.bc_steps})
-            return np.asarray(losses)
-        losses = map_on_threads(train_and_cache, missing, workers,
-                                "\ninterrupted: the seeds running in phase 1 finish and are cached first")
+        per = mesh.size
+        groups = [missing[i:i + per] for i in range(0, len(missing), per)]
+        _progress(f"phase 1: BC pretraining {len(missing)} seed(s), {cfg.bc_steps} steps, {per} at a time ...")
+        # One seed per device, each a single-seed program: one seed's BC gains little from
+        # a second core (1.26x), and under vmap an encoder chunk would hold every seed's
+        # images, past the cache it is sized for (docs/phase1-devices.md).  A short last
+        # group is padded with copies of its last seed.
+        # each process counts the reports of its own devices
+        printer = bc_progress_printer(len(missing), cfg.bc_steps, t0, min(per, len(missing)),
+                                      runs=len(groups) * len(mesh.local_devices), quiet=not devices.is_primary())
+        train_group = jax.jit(over_seeds(lambda k: jax.lax.map(lambda kk: program.pretrain(kk, printer), k), mesh))
+        for group in groups:
+            with devices.interrupts_deferred("\ninterrupted: the seeds running in phase 1 finish and are cached first"):
+                params, losses = to_host(train_group(put_seeds(pad_seeds(k_bc[np.array(group)], per), mesh)))
+                for j, i in enumerate(group):  # an interrupt keeps every finished group
+                    trained[i] = jax.tree.map(lambda x: x[j], (params, losses))
+                    if devices.is_primary():
+                        common.save_tree(paths[i], trained[i], {"seed": seeds[i], "bc_steps": cfg.bc_steps})
         _progress(f"phase 1: done in {time.time() - t0:.0f} s, final BC loss "
-                  f"{np.stack(losses)[:, -50:].mean():.5f}\n")
-    loaded = [common.load_tree(p, like)[0][0] for p in paths]  # (params, losses) -> params
-    return jax.tree.map(lambda *x: jnp.stack(x), *loaded)
+                  f"{np.stack([trained[i][1] for i in missing])[:, -50:].mean():.5f}\n")
+    loaded = [trained[i][0] if i in trained else common.load_tree(p, like)[0][0] for i, p in enumerate(paths)]
+    return jax.tree.map(lambda *x: np.stack([np.asarray(v) for v in x]), *loaded)
 
 
-def reward_check(args, env, demos, cfg, bc_params, keys, out):
-    """The OT-reward check for every seed's encoder; saved as reward_check.json/png in `out`."""
+def reward_check(args, env, demos, cfg, bc_params, keys, out, mesh):
+    """The OT-reward check for every seed's encoder (`bc_params` padded and placed on the
+    mesh); saved as reward_check.json/png in `out`."""
     t0 = time.time()
     _progress(f"reward check: compiling the expert's, the base's and {N_PERTURBED} perturbed rollouts on "
               f"{N_PLACEMENTS} placements x {len(keys)} seed(s) ...")
-    check = jax.jit(jax.vmap(make_reward_check(env, demos.pixels, demos.actions, cfg)))
+    check = jax.jit(over_seeds(jax.vmap(make_reward_check(env, demos.pixels, demos.actions, cfg)), mesh))
     seed_keys = jax.vmap(lambda k: jax.random.fold_in(k, 7))(keys)
+    seed_keys = put_seeds(pad_seeds(seed_keys, padded_count(len(keys), mesh)), mesh)
     check = check.lower(bc_params, seed_keys).compile()
     _progress(f"reward check: running {rollouts_per_check() * len(keys)} rollouts (compiled in {time.time() - t0:.0f} s) ...")
-    rc = jax.tree.map(np.asarray, check(bc_params, seed_keys))
+    rc = jax.tree.map(lambda x: x[:len(keys)], to_host(check(bc_params, seed_keys)))
     per_seed = [summarize(jax.tree.map(lambda x: x[i], rc)) for i in range(len(keys))]
     summary = {"per_seed": per_seed,
                "pairwise_accuracy_mean": float(np.mean([s["pairwise_accuracy"] for s in per_seed])),
                "spearman_mean": float(np.mean([s["spearman_return_vs_neg_distance"] for s in per_seed]))}
-    with open(os.path.join(out, "reward_check.json"), "w") as f:
-        json.dump(summary, f, indent=2)
-    if not args.no_media:
+    if devices.is_primary():
+        write_json(os.path.join(out, "reward_check.json"), summary)
+    if not args.no_media and devices.is_primary():
         plot_reward_check(jax.tree.map(lambda x: x[0], rc), os.path.join(out, "reward_check.png"))
     _progress(f"reward check: pairwise accuracy {summary['pairwise_accuracy_mean']:.3f}, "
               f"Spearman {summary['spearman_mean']:.3f}\n")
     return {**summary, "seconds": time.time() - t0}
 
 
-def run_experiment(args, env, demos, eval_placements):
+def write_json(path, obj, indent=2):
+    """`obj` as JSON at `path`, written beside and renamed (another process may be reading it)."""
+    with open(path + ".tmp", "w") as f:
+        json.dump(obj, f, indent=indent)
+    os.replace(path + ".tmp", path)
+
+
+def run_experiment(args, env, demos, eval_placements, mesh=None):
+    """One run (the CLI's `args`), its seeds spread over `mesh` (default: one device); on
+    several processes every process calls this, and process 0 writes the outputs."""
     t_start = time.time()
+    mesh = mesh or devices.configure(1)
+    primary = devices.is_primary()
     timing = {}
     cfg = build_config(args, env)
     state_obs = cfg.encoder == "identity"  # the perception-free diagnostic: no BC, no encoder
@@ -292,9 +264,11 @@ def run_experiment(args, env, demos, eval_placements):
     program = make_train(fns, train_demos, cfg)
     cfg = cfg.for_env(fns)
     seeds = args.seed_list
+    n_seeds, n_padded = len(seeds), padded_count(len(seeds), mesh)
     keys, k_bc, k_rl = common.seed_keys(seeds)
     out = args.out
-    os.makedirs(out, exist_ok=True)
+    if primary:
+        os.makedirs(out, exist_ok=True)
     record = config_record(args, cfg, demos)
     cfg_path = os.path.join(out, "config.json")
     if args.resume and os.path.exists(cfg_path):
@@ -303,22 +277,29 @@ def run_experiment(args, env, demos, eval_placements):
         diff = config_differences(old, record)
         if diff:
             raise common.CheckpointError(f"--resume: {out} was made with a different config ({sorted(diff)})")
-    with open(cfg_path, "w") as f:
-        json.dump(record, f, indent=2)
+    if primary:
+        write_json(cfg_path, record)
     cache_dir = args.cache_dir or common.DEFAULT_CACHE
 
     t0 = time.time()
     # the state diagnostic has no phase 1: the same empty parameters for every seed
-    bc_params = {} if state_obs else phase1(program, cfg, env, demos, seeds, k_bc, cache_dir)
+    bc_host = {} if state_obs else phase1(program, cfg, env, demos, seeds, k_bc, cache_dir, mesh)
     timing["phase1_bc"] = time.time() - t0
+    # Every seed-batched program below runs on the mesh, the seed axis padded to a multiple
+    # of its size (fish_jax.sharding); outputs are cut back to the run's seeds on the host.
+    bc_params = put_seeds(pad_seeds(bc_host, n_padded), mesh)
+    k_rl = put_seeds(pad_seeds(k_rl, n_padded), mesh)
+    unpad = lambda tree: jax.tree.map(lambda x: x[:n_seeds], to_host(tree))
 
-    key = program_key(record, env, demos)
-    init = jax.vmap(program.init, in_axes=(0, None) if state_obs else 0)
-    rounds_of = lambda n: lambda c, x, start: jax.vmap(lambda c, x: program.rounds(c, x, n, start))(c, x)
+    key = program_key(record, env, demos) + f"-mesh{[d.id for d in mesh.devices.flat]}"
+    init = over_seeds(jax.vmap(program.init, in_axes=(0, None) if state_obs else 0), mesh,
+                      (0, None) if state_obs else 0)
+    rounds_of = lambda n: over_seeds(lambda c, x, start: jax.vmap(lambda c, x: program.rounds(c, x, n, start))(c, x),
+                                     mesh, (0, 0, None))
     placements = env.eval_placements if eval_placements is None else eval_placements
     fish = cfg.method == "fish"
-    final_eval = jax.vmap(lambda c, a: program.evaluate(c, a, jnp.asarray(placements), not state_obs),
-                          in_axes=(0, 0 if fish else None))
+    final_eval = over_seeds(jax.vmap(lambda c, a: program.evaluate(c, a, jnp.asarray(placements), not state_obs),
+                                     in_axes=(0, 0 if fish else None)), mesh, (0, 0 if fish else None))
     eval_tag = "final_eval" + hashlib.sha1(np.asarray(placements, np.float32).tobytes()).hexdigest()
     ckpt_dir = os.path.join(out, "checkpoints")
     latest = os.path.join(ckpt_dir, "latest")
@@ -326,7 +307,8 @@ def run_experiment(args, env, demos, eval_placements):
     if args.method != "reward-check" and not resuming:
         # The online programs compile beside the reward check (a resumed carry is compiled
         # for as loaded, below).
-        carry_like, ctx_like = jax.eval_shape(init, k_rl, bc_params)
+        on_mesh = lambda tree: jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=seed_sharding(mesh)), tree)
+        carry_like, ctx_like = on_mesh(jax.eval_shape(init, k_rl, bc_params))
         chunks = {min(args.chunk, cfg.rounds), cfg.rounds % args.chunk} - {0}
         compile_ahead([(key, "init", init, (k_rl, bc_params))]
                       + [(key, f"rounds{n}", rounds_of(n), (carry_like, ctx_like, jnp.int32(0))) for n in sorted(chunks)]
@@ -338,7 +320,7 @@ def run_experiment(args, env, demos, eval_placements):
         with open(rc_path) as f:  # same config (checked above), so the same encoders: reuse the check
             rc_summary = json.load(f)
     elif args.method == "reward-check" or (args.method == "fish" and not args.skip_reward_check and not state_obs):
-        rc_summary = reward_check(args, env, demos, cfg, bc_params, keys, out)
+        rc_summary = reward_check(args, env, demos, cfg, bc_params, keys, out, mesh)
         timing["reward_check"] = rc_summary.pop("seconds")
     if args.method == "reward-check":
         return rc_summary
@@ -354,12 +336,14 @@ def run_experiment(args, env, demos, eval_placements):
             diff = config_differences(json.loads(m.get("config", "{}")), record)
             return f"its config differs in {sorted(diff)}" if diff else ""
 
-        carry, m = common.load_tree(latest, carry, check)
+        like = jax.tree.map(lambda x: jax.ShapeDtypeStruct((n_seeds,) + x.shape[1:], x.dtype), carry)
+        loaded, m = common.load_tree(latest, like, check)
+        carry = put_seeds(pad_seeds(loaded, n_padded), mesh)
         done_rounds = int(json.loads(m["round"]))
         with open(os.path.join(out, "history.json")) as f:
             history = json.load(f)[:done_rounds]
-    elif not state_obs and not os.path.exists(os.path.join(ckpt_dir, "phase1")):
-        common.save_tree(os.path.join(ckpt_dir, "phase1"), bc_params, meta)
+    elif not state_obs and primary and not os.path.exists(os.path.join(ckpt_dir, "phase1")):
+        common.save_tree(os.path.join(ckpt_dir, "phase1"), bc_host, meta)
 
     t0 = time.time()
     compile_time = 0.0
@@ -369,7 +353,7 @@ def run_experiment(args, env, demos, eval_placements):
         rounds_n = compiled(key, f"rounds{n}", rounds_of(n), carry, ctx, jnp.int32(0))
         compile_time += time.time() - tc
         carry, metrics = rounds_n(carry, ctx, jnp.int32(done_rounds))
-        metrics = jax.tree.map(np.asarray, metrics)
+        metrics = unpad(metrics)
         bad = np.argwhere(metrics["nonfinite"])
         if len(bad):
             s, r = bad[0]
@@ -380,10 +364,10 @@ def run_experiment(args, env, demos, eval_placements):
         done_rounds += n
         # History first, checkpoint second: a kill in between leaves extra history rows,
         # which a resume truncates to the checkpoint's round count.
-        with open(os.path.join(out, "history.json.tmp"), "w") as f:
-            json.dump(history, f)
-        os.replace(os.path.join(out, "history.json.tmp"), os.path.join(out, "history.json"))
-        common.save_tree(latest, carry, {**meta, "round": json.dumps(done_rounds)})
+        host_carry = unpad(carry)  # on every process: a collective with several
+        if primary:
+            write_json(os.path.join(out, "history.json"), history, indent=None)
+            common.save_tree(latest, host_carry, {**meta, "round": json.dumps(done_rounds)})
         h = history[-1]
         ev = np.nanmean(h["eval_success"]) if not np.all(np.isnan(h["eval_success"])) else float("nan")
         _progress(f"phase 2: frames {int(h['frames'][0])}/{cfg.rounds * cfg.episode_frames}  "
@@ -392,13 +376,15 @@ def run_experiment(args, env, demos, eval_placements):
     timing["online"] = time.time() - t0 - compile_time
     timing["online_compile"] = compile_time
     if cfg.rounds:
-        common.save_tree(os.path.join(ckpt_dir, "final"), carry, {**meta, "round": json.dumps(done_rounds)})
+        host_carry = unpad(carry)
+        if primary:
+            common.save_tree(os.path.join(ckpt_dir, "final"), host_carry, {**meta, "round": json.dumps(done_rounds)})
         print(file=sys.stderr)
 
     # Final deterministic evaluation, all placements in parallel, every seed.
     t0 = time.time()
     actor = carry.agent.actor if fish else None
-    ev = jax.tree.map(np.asarray, compiled(key, eval_tag, final_eval, ctx, actor)(ctx, actor))
+    ev = unpad(compiled(key, eval_tag, final_eval, ctx, actor)(ctx, actor))
     timing["final_eval"] = time.time() - t0
     timing["total"] = time.time() - t_start
     per_seed = ev["success"].mean(1)
@@ -410,9 +396,11 @@ def run_experiment(args, env, demos, eval_placements):
                "success_per_placement": ev["success"].mean(0).tolist(),
                "reward_check": {k: rc_summary[k] for k in ("pairwise_accuracy_mean", "spearman_mean")},
                "timing_s": timing, "machine": common.machine()}
+    results["devices"] = {"count": mesh.size, "processes": jax.process_count(), "platform": mesh.devices.flat[0].platform}
+    if not primary:
+        return results
     name = "metrics" if eval_placements is None else "metrics_" + os.path.splitext(os.path.basename(args.eval_placements))[0]
-    with open(os.path.join(out, name + ".json"), "w") as f:
-        json.dump(results, f, indent=2)
+    write_json(os.path.join(out, name + ".json"), results)
     with open(os.path.join(out, name + ".csv"), "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["seed", "success"] + [f"placement_{i}" for i in range(len(placements))])

@@ -102,6 +102,21 @@ def parse_args(argv=None):
                                                          "(default: %(default)s)")
     shortcut(io, "--eval-every", "evaluate every N rounds", type=int)
     io.add_argument("--no-media", action="store_true", help="skip plots and GIFs")
+
+    env_int = lambda name, default: int(os.environ.get(name, default))
+    dev = p.add_argument_group("devices and processes (the seeds spread over them; README, \"Scale out\")")
+    dev.add_argument("--devices", type=int, default=None,
+                     help="devices per process: on a CPU that many host devices, at most one per core "
+                          "(default: every GPU, or one per CPU core)")
+    dev.add_argument("--coordinator", default=os.environ.get("JAX_COORDINATOR_ADDRESS"),
+                     help="HOST:PORT of process 0, for a run over several processes "
+                          "(default: $JAX_COORDINATOR_ADDRESS)")
+    dev.add_argument("--num-processes", type=int, default=env_int("JAX_NUM_PROCESSES", 1),
+                     help="processes in the run (default: $JAX_NUM_PROCESSES or 1)")
+    dev.add_argument("--process-id", type=int, default=env_int("JAX_PROCESS_ID", 0),
+                     help="this process's index, 0 writes the outputs (default: $JAX_PROCESS_ID or 0)")
+    dev.add_argument("--coordinator-timeout", type=int, default=60,
+                     help="seconds to wait for every process to join (default: %(default)s)")
     args = p.parse_args(argv)
     if args.list:
         print(listing())
@@ -128,6 +143,14 @@ def parse_args(argv=None):
         p.error("--resume and --overwrite exclude each other")
     if args.chunk < 1:
         p.error("--chunk must be >= 1")
+    if args.num_processes < 1:
+        p.error("--num-processes must be >= 1")
+    from experiments.devices import DeviceError, configure
+    try:  # before anything starts JAX's backend (the task's MJX model below does)
+        args.mesh = configure(args.devices, args.coordinator, args.num_processes, args.process_id,
+                              args.coordinator_timeout)
+    except DeviceError as e:
+        p.error(str(e))
     args.overrides = [f"{field}={getattr(args, flag)}" for flag, field in SHORTCUTS.items()
                       if getattr(args, flag) is not None] + list(args.set)
     try:  # every override checked before anything is written
@@ -175,14 +198,16 @@ def load_placements(path, env):
 
 def main(argv=None):
     args = parse_args(argv)
+    from experiments import devices
     out = args.out
     if os.path.exists(out) and os.listdir(out):
-        if args.overwrite:
-            shutil.rmtree(out)
-        elif not args.resume:
+        if not args.overwrite and not args.resume:
             fail(f"--out {out!r} exists; pass --resume to continue it or --overwrite to replace it")
     elif args.resume:
         fail(f"--resume: nothing to resume in {out!r}")
+    devices.barrier("outputs checked")  # every process has looked before process 0 writes
+    if args.overwrite and devices.is_primary() and os.path.exists(out):
+        shutil.rmtree(out)
 
     import envs
     from experiments import common
@@ -199,7 +224,7 @@ def main(argv=None):
     from experiments.pipeline import run_experiment
     from fish_jax.train import ConfigError
     try:
-        return run_experiment(args, env, demos, eval_placements)
+        return run_experiment(args, env, demos, eval_placements, args.mesh)
     except (ConfigError, common.CheckpointError, FloatingPointError) as e:
         fail(str(e))
     except KeyboardInterrupt:

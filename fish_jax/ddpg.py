@@ -93,9 +93,29 @@ def networks(config: DDPGConfig, action_dim: int):
     return actor, critic
 
 
+def _scale_by_adam(b1: float = 0.9, b2: float = 0.999, eps: float = 1e-8) -> optax.GradientTransformation:
+    """`optax.scale_by_adam` (same state, same arithmetic on one device) with its bias
+    corrections written as products with reciprocals. XLA:CPU's simplifier makes those
+    products of optax's quotients on one device but left some quotients on a multi-device
+    mesh; written out, the updates are bitwise the same on any number of devices."""
+    def update(updates, state, params=None):
+        del params
+        mu = optax.tree.update_moment(updates, state.mu, b1, 1)
+        nu = optax.tree.update_moment_per_elem_norm(updates, state.nu, b2, 2)
+        count = optax.safe_increment(state.count)
+        inv_mu, inv_nu = 1 / (1 - b1 ** count), 1 / (1 - b2 ** count)
+        step = jax.tree.map(lambda m, v: (m * inv_mu) / (jnp.sqrt(v * inv_nu) + eps), mu, nu)
+        return step, optax.ScaleByAdamState(count=count, mu=mu, nu=nu)
+    return optax.GradientTransformation(optax.scale_by_adam(b1, b2, eps).init, update)
+
+
+def _adam(lr) -> optax.GradientTransformation:
+    return optax.chain(_scale_by_adam(), optax.scale_by_learning_rate(lr))
+
+
 def _optimizers(config: DDPGConfig):
     # learning rates are traced leaves, so a sweep over them can be a vmap
-    return optax.adam(config.actor_lr), optax.adam(config.critic_lr)
+    return _adam(config.actor_lr), _adam(config.critic_lr)
 
 
 def agent_init(rng, config: DDPGConfig, feat_dim: int, action_dim: int) -> AgentState:

@@ -154,10 +154,27 @@ def _fast_conv_stack(x, convs):
     return h
 
 
+@jax.custom_jvp
+def _softmax_over_positions(x):
+    """`jax.nn.softmax(x, axis=1)` with its normalisation written as a product with the
+    reciprocal, which is what XLA:CPU's simplifier makes of the quotient on one device.
+    Written out, the same arithmetic compiles on a multi-device mesh, where the simplifier
+    left one quotient in the gradient (0.5 ulp apart; BC's Adam grew it to 3e-4 in 40 steps)."""
+    e = jnp.exp(x - jnp.max(x, 1, keepdims=True))
+    return e * (1.0 / jnp.sum(e, 1, keepdims=True))
+
+
+@_softmax_over_positions.defjvp
+def _softmax_over_positions_jvp(primals, tangents):  # jax.nn.softmax's own JVP
+    (x,), (x_dot,) = primals, tangents
+    y = _softmax_over_positions(x)
+    return y, y * (x_dot - (y * x_dot).sum(1, keepdims=True))
+
+
 def spatial_softmax(h, inverse_temperature):
     """h [b, H, W, C] -> expected (x, y) in [-1, 1] per channel, [b, 2C] (all x, then all y)."""
     b, hh, ww, c = h.shape
-    att = jax.nn.softmax(h.reshape(b, hh * ww, c) * inverse_temperature, axis=1).reshape(b, hh, ww, c)
+    att = _softmax_over_positions(h.reshape(b, hh * ww, c) * inverse_temperature).reshape(b, hh, ww, c)
     xs, ys = jnp.linspace(-1.0, 1.0, ww), jnp.linspace(-1.0, 1.0, hh)
     return jnp.concatenate([jnp.einsum("bhwc,w->bc", att, xs), jnp.einsum("bhwc,h->bc", att, ys)], -1)
 

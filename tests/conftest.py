@@ -5,6 +5,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".jax_cache")))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
+# One host device: the runs a test starts in this process use one device whatever the
+# machine's cores (tests/test_sharding.py runs more in subprocesses).
+if "--xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=1").strip()
 
 import jax  # noqa: E402
 import pytest  # noqa: E402

@@ -5,7 +5,7 @@ import json
 def test_bench_quick(tmp_path):
     from experiments.benchmarks.bench import main
     res = main(["--quick", "--out", str(tmp_path)])
-    for name in ("render", "env", "env_key_insertion", "ot", "encoder", "seeds", "round"):
+    for name in ("render", "env", "env_key_insertion", "ot", "encoder", "seeds", "devices", "round"):
         assert name in res
     assert (tmp_path / "BENCHMARKS_quick.md").read_text().startswith("# Benchmarks")
     data = json.loads((tmp_path / "benchmarks_quick.json").read_text())
@@ -14,6 +14,7 @@ def test_bench_quick(tmp_path):
     assert data["seeds"]["by_S"]["2"]["vmapped_s"]["median"] > 0
     assert data["seeds"]["by_S"]["2"]["two_groups_on_threads_s"]["median"] > 0
     assert all(v["median"] > 0 for v in data["round"]["ms"].values())
+    assert data["devices"]["phase1"]["two_devices_s"]["median"] > 0 or data["devices"]["cores"] < 2
     assert data["ot"]["by_T"]["25"]["ott_solver_ms_per_pair"]["median"] > 0
     roof = data["encoder"]["roofline"]
     assert roof["peak_gflops"]["peak"] > 0 and 0 < roof["jax_fast"]["fwd_bwd"]["of_peak"]

@@ -239,7 +239,7 @@ def test_help_shows_the_groups(capsys):
     out = capsys.readouterr().out
     headings = [l.split(" (")[0].rstrip(":") for l in out.splitlines() if l and not l.startswith(" ") and l.endswith(":")]
     assert headings == ["options", "the run", "FISH's recipe", "the paper's ablations", "diagnostics",
-                        "output and resume"]
+                        "output and resume", "devices and processes"]
     assert "--set FIELD=VALUE" in out
     assert "(--set bc_steps; fish recipe: 1000)" in " ".join(out.split())
 
@@ -407,58 +407,17 @@ def test_bc_progress_counts_the_steps_of_seeds_trained_at_the_same_time(capsys, 
     assert "200/300 steps  [0.3 min, ~0.2 min left]" in lines[1] and "~0.0 min left" in lines[2]
     with pytest.raises(ValueError, match="at_a_time"):
         pipeline.bc_progress_printer(1, 300, 0.0, 0)
-
-
-def test_map_on_threads_keeps_order_runs_at_once_and_raises_in_the_caller():
-    import threading
-    from experiments.pipeline import map_on_threads
-    both_started = threading.Barrier(2, timeout=10)  # fails unless two items run at the same time
-
-    def square(x):
-        both_started.wait()
-        return x * x
-    assert map_on_threads(square, [1, 2, 3, 4], 2) == [1, 4, 9, 16]
-
-    def fail_on_three(x):
-        if x == 3:
-            raise ValueError("three")
-        return x
-    with pytest.raises(ValueError, match="three"):
-        map_on_threads(fail_on_three, [1, 2, 3, 4], 2)
-    assert map_on_threads(fail_on_three, [], 2) == []
-    started = []
-
-    def record(x):
-        started.append(x)
-        return fail_on_three(x)
-    with pytest.raises(ValueError, match="three"):
-        map_on_threads(record, [3, 4, 5], 1)
-    assert started == [3]  # nothing starts after an error
-
-
-def test_map_on_threads_lets_running_items_finish_on_an_interrupt(capsys):
-    import signal
-    import threading
-    import time
-    from experiments.pipeline import map_on_threads
-    started, finished = [], []
-
-    def slow(x):
-        started.append(x)
-        if x == 1:
-            time.sleep(0.1)  # the caller is waiting
-            signal.pthread_kill(threading.main_thread().ident, signal.SIGINT)  # Ctrl-C meanwhile
-        time.sleep(0.5)
-        finished.append(x)
-    old = signal.signal(signal.SIGINT, signal.default_int_handler)
-    try:
-        with pytest.raises(KeyboardInterrupt):
-            map_on_threads(slow, [1, 2, 3], 1, "waiting")
-    finally:
-        signal.signal(signal.SIGINT, old)
-    # the running items finished (waiting on Thread.join would have returned early), no other started
-    assert started == [1] and finished == [1]
-    assert "waiting" in capsys.readouterr().err
+    # 3 seeds on 2 devices: the last group's padding copy reports too, and the count still ends at 900
+    clock = iter([0.0] + [float(t) for t in range(1, 13)])
+    report = pipeline.bc_progress_printer(3, 300, next(clock), 2, runs=4)
+    monkeypatch.setattr(pipeline.time, "time", lambda: next(clock))
+    for step in (100, 100, 200, 200, 300, 300) * 2:
+        report(step)
+    monkeypatch.undo()
+    assert capsys.readouterr().err.rstrip().endswith("900/900 steps  [0.2 min, ~0.0 min left]")
+    quiet = pipeline.bc_progress_printer(1, 300, 0.0, 1, quiet=True)
+    quiet(100)
+    assert capsys.readouterr().err == ""
 
 
 def test_compile_ahead_hands_compiled_its_program_and_retries_a_failed_one():

@@ -270,6 +270,18 @@ def bench_seeds(quick: bool) -> dict:
     return res
 
 
+def bench_devices(quick: bool) -> dict:
+    """8 seeds' phase-1 steps and online rounds on one device, two host devices and two
+    threads (experiments.benchmarks.bench_devices, in a process with a host device per core)."""
+    env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+    root = os.path.join(os.path.dirname(__file__), "..", "..")
+    r = subprocess.run([sys.executable, "-m", "experiments.benchmarks.bench_devices"] + (["--quick"] if quick else []),
+                       cwd=root, env=env, capture_output=True, text=True)
+    if r.returncode:
+        raise RuntimeError(f"bench_devices failed: {r.stderr[-2000:]}")
+    return json.loads(r.stdout.strip().splitlines()[-1])
+
+
 def bench_round(quick: bool) -> dict:
     """Where one online round's time goes (one seed, the CLI's recipe and sizes): each piece jitted apart."""
     import envs
@@ -382,6 +394,12 @@ def goal_status(results: dict) -> list[str]:
         f, fb = c["torch_over_jax_fast_fwd"], c["torch_over_jax_fast_fwd_bwd"]
         out.append(f"- Encoder at least at parity with PyTorch both ways: {verdict(f >= 1 and fb >= 1)}: "
                    f"PyTorch time / JAX time {f:.2f} forward, {fb:.2f} forward + backward.")
+    dv = results.get("devices")
+    if dv and "phase1" in dv and dv["seeds"] == 8:
+        a, b = dv["phase1"]["ratio_two_devices"], dv["online"]["ratio_two_devices"]
+        out.append(f"- 8 seeds on 2 host devices <= 0.6x one device: {verdict(a <= 0.6 and b <= 0.6)}: "
+                   f"phase 1 {a:.2f}x, online rounds {b:.2f}x (two threads: {dv['phase1']['ratio_two_threads']:.2f}x, "
+                   f"{dv['online']['ratio_two_threads']:.2f}x).")
     sd = results.get("seeds")
     if sd and "8" in sd["by_S"]:
         v = sd["by_S"]["8"]["ratio_vmapped_over_sequential"]
@@ -469,6 +487,21 @@ def markdown(results: dict, notes: str = "") -> str:
             L.append(f"| {k} | {row['vmapped_s']['median']:.2f} | {row['sequential_s']['median']:.2f} | "
                      f"{row['ratio_vmapped_over_sequential']:.2f} | {two} |")
         L += ["", f"Compile (single seed): {s['compile_single_s']:.1f} s, not counted.", ""]
+    dv = results.get("devices")
+    if dv and "phase1" in dv:
+        L += [f"## Seeds over devices: {dv['seeds']} seeds, {dv['cores']} cores (one host device each)", "",
+              "| program | one device s | two host devices s | ratio | two threads s | ratio |", "|---|---|---|---|---|---|"]
+        for part, label in (("phase1", f"phase 1, {dv['phase1']['bc_steps']} BC steps per seed"),
+                            ("online", f"online, {dv['online'].get('rounds')} rounds per seed")):
+            r = dv[part]
+            if "skipped" in r:
+                L.append(f"| {label} | skipped ({r['skipped']}) | | | | |")
+                continue
+            L.append(f"| {label} | {fmt(r['one_device_s'])} | {fmt(r['two_devices_s'])} | {r['ratio_two_devices']:.2f} | "
+                     f"{fmt(r['two_threads_s'])} | {r['ratio_two_threads']:.2f} |")
+        if "bitwise_two_devices_vs_one" in dv["online"]:
+            L += ["", f"Online results on two devices bitwise those on one: {dv['online']['bitwise_two_devices_vs_one']}."]
+        L += ["", "Compiles not counted.", ""]
     rd = results.get("round")
     if rd:
         L += [f"## One online round, one seed (P = {rd['parallel_envs']}, T = {rd['episode_length']}), "
@@ -484,7 +517,7 @@ def markdown(results: dict, notes: str = "") -> str:
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m experiments.benchmarks.bench", description=__doc__)
     p.add_argument("--quick", action="store_true", help="small sizes (for the test suite)")
-    p.add_argument("--only", default=None, help="comma list of: render,env,env_key_insertion,ot,encoder,seeds,round (writes "
+    p.add_argument("--only", default=None, help="comma list of: render,env,env_key_insertion,ot,encoder,seeds,devices,round (writes "
                    "benchmarks_partial.json and BENCHMARKS_partial.md; the full run's files stay)")
     p.add_argument("--out", default=None, help="directory for the JSON and markdown (default: repo root)")
     p.add_argument("--e2e", action="store_true", help="FISH end to end (5 seeds) instead of 1-5")
@@ -509,10 +542,11 @@ def main(argv=None):
             json.dump(res, f, indent=2)
         print(json.dumps(res["timing_s"], indent=1))
         return res
-    names = ["render", *map(env_key, ENV_TASKS), "ot", "encoder", "seeds", "round"]
+    names = ["render", *map(env_key, ENV_TASKS), "ot", "encoder", "seeds", "devices", "round"]
     if args.only:
         names = [n for n in args.only.split(",") if n]
-    fns = {"render": bench_render, "ot": bench_ot, "encoder": bench_encoder, "seeds": bench_seeds, "round": bench_round,
+    fns = {"render": bench_render, "ot": bench_ot, "encoder": bench_encoder, "seeds": bench_seeds,
+           "devices": bench_devices, "round": bench_round,
            **{env_key(t): functools.partial(bench_env, task=t) for t in ENV_TASKS}}
     results = {"machine": machine_info(), "quick": args.quick}
     # A partial run (--only) must not replace the full run's files: its own, printed too.

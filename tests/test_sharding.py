@@ -1,0 +1,143 @@
+"""Seeds across devices and processes (fish_jax.sharding, experiments.devices).
+
+This test process has one host device (conftest); runs on more devices, or over two
+processes with jax.distributed, go in subprocesses.
+"""
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from fish_jax import sharding
+
+ROOT = os.path.join(os.path.dirname(__file__), "..")
+# The tiny run of tests/test_run.py with three seeds (uneven over two devices) and a reward check.
+TINY = ["--seeds", "3", "--frames", "120", "--parallel-envs", "2", "--bc-steps", "5", "--bc-batch", "8",
+        "--seed-frames", "40", "--ddpg-hidden", "32", "--ddpg-batch", "16", "--chunk", "1", "--no-media"]
+
+
+def _env(devices=None):
+    env = dict(os.environ)
+    flags = [f for f in env.get("XLA_FLAGS", "").split() if "host_platform_device_count" not in f]
+    env["XLA_FLAGS"] = " ".join(flags)  # each subprocess picks its count (--devices)
+    env.pop("JAX_COORDINATOR_ADDRESS", None)
+    return env
+
+
+def _free_port():
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_pad_seeds_repeats_the_last_seed_and_over_seeds_checks_the_count():
+    tree = {"a": jnp.arange(3.0), "b": jnp.arange(6.0).reshape(3, 2)}
+    padded = sharding.pad_seeds(tree, 4)
+    np.testing.assert_array_equal(padded["a"], [0, 1, 2, 2])
+    np.testing.assert_array_equal(padded["b"][3], [4, 5])
+    assert sharding.pad_seeds(tree, 3)["a"].shape == (3,)
+    with pytest.raises(ValueError, match="down to 2"):
+        sharding.pad_seeds(tree, 2)
+    mesh = sharding.seed_mesh()
+    assert mesh.size == 1 and sharding.padded_count(3, mesh) == 3
+    assert sharding.padded_count(3, sharding.seed_mesh(jax.devices() * 2)) == 4  # a mesh's count only
+    f = jax.jit(sharding.over_seeds(lambda x, s: jax.vmap(lambda v: v * s)(x), mesh, (0, None)))
+    np.testing.assert_array_equal(sharding.to_host(f(sharding.put_seeds(tree["a"], mesh), 2.0)), [0, 2, 4])
+    with pytest.raises(ValueError, match="in_axes has 1 entries for 2"):
+        sharding.over_seeds(lambda x, s: x, mesh, (0,))(tree["a"], 1.0)
+
+
+_TWO_DEVICES = r"""
+import os, sys
+sys.path.insert(0, sys.argv[1])
+from experiments.devices import configure
+mesh = configure(2)
+import jax, jax.numpy as jnp, numpy as np
+from fish_jax import sharding
+assert mesh.size == 2 and len(jax.devices()) == 2
+# a per-seed program with a scan and a cond, 5 seeds over 2 devices (padded to 6)
+def one(k):
+    def body(c, x):
+        c = jax.lax.cond(x > 0.5, lambda c: c * 1.01 + x, lambda c: c / 3.0, c)
+        return c, c.sum()
+    return jax.lax.scan(body, jnp.ones(4), jax.random.uniform(k, (50,)))
+keys = jax.random.split(jax.random.PRNGKey(0), 5)
+alone = [jax.jit(one)(k) for k in keys]
+padded = sharding.pad_seeds(keys, sharding.padded_count(5, mesh))
+out = sharding.to_host(jax.jit(sharding.over_seeds(jax.vmap(one), mesh))(sharding.put_seeds(padded, mesh)))
+for i, a in enumerate(alone):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(out)):
+        assert np.array_equal(np.asarray(x), y[i]), i
+print("ok", out[1].shape[0])
+"""
+
+
+def test_a_seed_batched_program_on_two_host_devices_is_bitwise_each_seed_alone():
+    r = subprocess.run([sys.executable, "-c", _TWO_DEVICES, ROOT], env=_env(), capture_output=True, text=True,
+                       timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert r.stdout.split() == ["ok", "6"]
+
+
+def test_devices_beyond_the_cores_and_an_unreachable_coordinator_fail_in_one_line_writing_nothing(tmp_path):
+    out = tmp_path / "run"
+    too_many = os.cpu_count() + 1
+    r = subprocess.run([sys.executable, "-m", "experiments.run", "--devices", str(too_many), "--out", str(out)],
+                       cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2 and f"--devices {too_many}: this CPU has" in r.stderr, r.stderr[-2000:]
+    assert len(r.stderr.strip().splitlines()[-1]) < 200 and not out.exists()
+    port = _free_port()  # nothing listens there
+    r = subprocess.run([sys.executable, "-m", "experiments.run", "--num-processes", "2", "--process-id", "1",
+                        "--coordinator", f"127.0.0.1:{port}", "--coordinator-timeout", "3", "--out", str(out)],
+                       cwd=ROOT, env=_env(), capture_output=True, text=True, timeout=300)
+    assert r.returncode == 2, r.stderr[-2000:]
+    assert f"could not reach the coordinator at 127.0.0.1:{port} within 3 s" in r.stderr
+    assert not out.exists()
+
+
+def _metrics(out):
+    with open(os.path.join(out, "metrics.json")) as f:
+        m = json.load(f)
+    with open(os.path.join(out, "history.json")) as f:
+        h = json.load(f)
+    with open(os.path.join(out, "reward_check.json")) as f:
+        rc = json.load(f)
+    return {k: m[k] for k in ("success_per_seed", "success_per_placement", "reward_check")}, h, rc
+
+
+def test_two_processes_with_gloo_give_the_single_process_metrics(tmp_path):
+    """Three seeds over two processes of one host device each (jax.distributed on
+    127.0.0.1, gloo collectives), against one process on one device: the same history,
+    reward check and final metrics, bitwise; only process 0 writes."""
+    cache = str(tmp_path / "cache")
+    single, multi = str(tmp_path / "single"), str(tmp_path / "multi")
+    common = TINY + ["--devices", "1", "--cache-dir", cache]
+    # the demos first, so that the three processes below do not all make them
+    subprocess.run([sys.executable, "-c", "import sys; sys.path.insert(0, sys.argv[1]); import envs; "
+                    "from experiments import common; common.get_demos(envs.make('peg_in_cup'), cache_dir=sys.argv[2])",
+                    ROOT, cache], env=_env(), check=True, timeout=600)
+    shutil.copytree(cache, str(tmp_path / "cache_single"))  # each run its own phase-1 cache
+    port = _free_port()
+    procs = [subprocess.Popen([sys.executable, "-m", "experiments.run", *common, "--out", single,
+                               "--cache-dir", str(tmp_path / "cache_single")],
+                              cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)]
+    procs += [subprocess.Popen([sys.executable, "-m", "experiments.run", *common, "--out", multi,
+                                "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--process-id", str(i)],
+                               cwd=ROOT, env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+              for i in range(2)]
+    outs = [p.communicate(timeout=1200) for p in procs]
+    for p, (o, e) in zip(procs, outs):
+        assert p.returncode == 0, e[-3000:]
+    assert "success" in outs[1][0] and "success" not in outs[2][0]  # process 1 reports nothing
+    m1, h1, rc1 = _metrics(single)
+    m2, h2, rc2 = _metrics(multi)
+    assert m1 == m2 and h1 == h2 and rc1 == rc2
+    with open(os.path.join(multi, "metrics.json")) as f:
+        assert json.load(f)["devices"] == {"count": 2, "processes": 2, "platform": "cpu"}
