@@ -179,10 +179,11 @@ def config_record(args, cfg: TrainConfig, demos) -> dict:
     return json.loads(json.dumps(rec, default=float))
 
 
-def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir, mesh):
+def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir, mesh=None):
     """BC params per seed (host arrays, stacked), from the cache where present (keyed by
     task, seed, recipe, demos); the missing seeds trained as many at a time as the mesh
-    has devices, one per device, each cached when its group is done."""
+    (default: one device) has devices, one per device, each cached when its group is done."""
+    mesh = mesh or devices.configure(1)
     digest = common.demos_digest(demos)
     variant = "" if cfg.encoder == "dense" else f"_{cfg.encoder}"  # the paper's recipe keeps the old names
     variant += f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else ""

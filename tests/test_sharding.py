@@ -141,3 +141,20 @@ def test_two_processes_with_gloo_give_the_single_process_metrics(tmp_path):
     assert m1 == m2 and h1 == h2 and rc1 == rc2
     with open(os.path.join(multi, "metrics.json")) as f:
         assert json.load(f)["devices"] == {"count": 2, "processes": 2, "platform": "cpu"}
+
+
+def test_an_interrupt_inside_interrupts_deferred_waits_for_the_block(capsys):
+    import signal
+    import time
+    from experiments.devices import interrupts_deferred
+    done = []
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            with interrupts_deferred("held until the group was cached"):
+                signal.raise_signal(signal.SIGINT)  # Ctrl-C while a group trains
+                time.sleep(0.1)
+                done.append(True)  # the block went on to its end (its cache write)
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert done == [True] and "held until the group was cached" in capsys.readouterr().err
