@@ -18,9 +18,10 @@ import pytest
 from fish_jax import sharding
 
 ROOT = os.path.join(os.path.dirname(__file__), "..")
-# The tiny run of tests/test_run.py with three seeds (uneven over two devices) and a reward check.
+# The tiny run of tests/test_run.py with three seeds (uneven over two devices).
 TINY = ["--seeds", "3", "--frames", "120", "--parallel-envs", "2", "--bc-steps", "5", "--bc-batch", "8",
-        "--seed-frames", "40", "--ddpg-hidden", "32", "--ddpg-batch", "16", "--chunk", "1", "--no-media"]
+        "--seed-frames", "40", "--ddpg-hidden", "32", "--ddpg-batch", "16", "--chunk", "1", "--no-media",
+        "--skip-reward-check"]  # the reward check's compile would double the test's time
 
 
 def _env(devices=None):
@@ -107,15 +108,14 @@ def _metrics(out):
         m = json.load(f)
     with open(os.path.join(out, "history.json")) as f:
         h = json.load(f)
-    with open(os.path.join(out, "reward_check.json")) as f:
-        rc = json.load(f)
-    return {k: m[k] for k in ("success_per_seed", "success_per_placement", "reward_check")}, h, rc
+    return {k: m[k] for k in ("success_per_seed", "success_per_placement")}, h
 
 
 def test_two_processes_with_gloo_give_the_single_process_metrics(tmp_path):
     """Three seeds over two processes of one host device each (jax.distributed on
-    127.0.0.1, gloo collectives), against one process on one device: the same history,
-    reward check and final metrics, bitwise; only process 0 writes."""
+    127.0.0.1, gloo collectives), against one process on one device: the same history
+    (every round's returns, losses and evaluations) and final metrics, bitwise; only
+    process 0 writes."""
     cache = str(tmp_path / "cache")
     single, multi = str(tmp_path / "single"), str(tmp_path / "multi")
     common = TINY + ["--devices", "1", "--cache-dir", cache]
@@ -136,9 +136,9 @@ def test_two_processes_with_gloo_give_the_single_process_metrics(tmp_path):
     for p, (o, e) in zip(procs, outs):
         assert p.returncode == 0, e[-3000:]
     assert "success" in outs[1][0] and "success" not in outs[2][0]  # process 1 reports nothing
-    m1, h1, rc1 = _metrics(single)
-    m2, h2, rc2 = _metrics(multi)
-    assert m1 == m2 and h1 == h2 and rc1 == rc2
+    m1, h1 = _metrics(single)
+    m2, h2 = _metrics(multi)
+    assert m1 == m2 and h1 == h2
     with open(os.path.join(multi, "metrics.json")) as f:
         assert json.load(f)["devices"] == {"count": 2, "processes": 2, "platform": "cpu"}
 

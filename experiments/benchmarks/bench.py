@@ -216,7 +216,6 @@ def bench_seeds(quick: bool) -> dict:
 
     import envs
     from experiments import common
-    from experiments.pipeline import map_on_threads
     from fish_jax.train import make_train
     env = envs.make("peg_in_cup", image_size=84)
     demos = common.get_demos(env)
@@ -263,7 +262,8 @@ def bench_seeds(quick: bool) -> dict:
             group = many[half][0] if half in many else (lambda k, b: one_c(k[0], jax.tree.map(lambda x: x[0], b)))
             halves = [(keys[i * half:(i + 1) * half], jax.tree.map(lambda x: x[i * half:(i + 1) * half], bcs))
                       for i in range(2)]
-            t_g = timed(lambda: map_on_threads(lambda a: jax.block_until_ready(group(*a)), halves, 2), 1, warmup=0)
+            with ThreadPoolExecutor(2) as pool:
+                t_g = timed(lambda: list(pool.map(lambda a: jax.block_until_ready(group(*a)), halves)), 1, warmup=0)
             row.update(two_groups_on_threads_s=t_g, group_size=half,
                        ratio_two_groups_over_sequential=t_g["median"] / t_s["median"])
         res["by_S"][str(s)] = row
@@ -395,7 +395,7 @@ def goal_status(results: dict) -> list[str]:
         out.append(f"- Encoder at least at parity with PyTorch both ways: {verdict(f >= 1 and fb >= 1)}: "
                    f"PyTorch time / JAX time {f:.2f} forward, {fb:.2f} forward + backward.")
     dv = results.get("devices")
-    if dv and "phase1" in dv and dv["seeds"] == 8:
+    if dv and "ratio_two_devices" in dv.get("phase1", {}) and "ratio_two_devices" in dv.get("online", {}) and dv["seeds"] == 8:
         a, b = dv["phase1"]["ratio_two_devices"], dv["online"]["ratio_two_devices"]
         out.append(f"- 8 seeds on 2 host devices <= 0.6x one device: {verdict(a <= 0.6 and b <= 0.6)}: "
                    f"phase 1 {a:.2f}x, online rounds {b:.2f}x (two threads: {dv['phase1']['ratio_two_threads']:.2f}x, "
@@ -494,8 +494,9 @@ def markdown(results: dict, notes: str = "") -> str:
         for part, label in (("phase1", f"phase 1, {dv['phase1']['bc_steps']} BC steps per seed"),
                             ("online", f"online, {dv['online'].get('rounds')} rounds per seed")):
             r = dv[part]
-            if "skipped" in r:
-                L.append(f"| {label} | skipped ({r['skipped']}) | | | | |")
+            if "skipped" in r or "ratio_two_devices" not in r:
+                L.append(f"| {label} | {'skipped (' + r['skipped'] + ')' if 'skipped' in r else '-'} | "
+                         f"{fmt(r['two_devices_s']) if 'two_devices_s' in r else '-'} | - | - | - |")
                 continue
             L.append(f"| {label} | {fmt(r['one_device_s'])} | {fmt(r['two_devices_s'])} | {r['ratio_two_devices']:.2f} | "
                      f"{fmt(r['two_threads_s'])} | {r['ratio_two_threads']:.2f} |")

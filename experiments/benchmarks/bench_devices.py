@@ -50,18 +50,19 @@ def bench(quick: bool) -> dict:
     program = make_train(fns, common.as_train_demos(demos), cfg)
     _, k_bc, _ = common.seed_keys(list(range(n)))
     row = {"bc_steps": bc_steps}
+    if quick:  # the harness check: one program (the others' compiles cost minutes in the test suite)
+        meshes = {"two_devices": meshes["two_devices"]}
     for name, mesh in meshes.items():
         group = jax.jit(over_seeds(lambda k: jax.lax.map(program.pretrain, k), mesh))
         groups = [put_seeds(pad_seeds(k_bc[i:i + mesh.size], mesh.size), mesh) for i in range(0, n, mesh.size)]
         group = group.lower(groups[0]).compile()
         row[name + "_s"] = _timed(lambda: [to_host(group(g)) for g in groups], reps)
+    res["phase1"] = row
+    if quick:
+        return {**res, "online": {"skipped": "--quick"}}
     one = jax.jit(program.pretrain).lower(k_bc[0]).compile()
     with ThreadPoolExecutor(2) as pool:  # two seeds at a time on two threads
         row["two_threads_s"] = _timed(lambda: list(pool.map(lambda k: jax.block_until_ready(one(k)), k_bc)), reps)
-    res["phase1"] = row
-    if quick:  # the harness check: the online programs' three compiles cost minutes
-        row["ratio_two_devices"] = row["two_devices_s"]["median"] / row["one_device_s"]["median"]
-        return {**res, "online": {"skipped": "--quick"}}
 
     # Online rounds (the online program of `make bench`'s seeds section), n seeds.
     p_envs = 4
