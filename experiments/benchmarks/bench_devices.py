@@ -5,9 +5,7 @@ this in a subprocess (the host device count is fixed when JAX starts); prints JS
 from __future__ import annotations
 
 import json
-import os
 import sys
-import time
 from concurrent.futures import ThreadPoolExecutor
 
 from experiments import devices
@@ -19,19 +17,10 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 
-def _timed(fn, reps):
-    ts = []
-    for _ in range(reps):
-        t0 = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t0)
-    return {"median": float(np.median(ts)), "min": float(np.min(ts)), "max": float(np.max(ts)), "reps": reps}
-
-
 def bench(quick: bool) -> dict:
     import envs
     from experiments import common
-    from experiments.benchmarks.bench import _cli_config
+    from experiments.benchmarks.bench import _cli_config, timed
     from fish_jax.sharding import over_seeds, pad_seeds, padded_count, put_seeds, seed_mesh, to_host
     from fish_jax.train import make_train
     env = envs.make("peg_in_cup")
@@ -56,13 +45,13 @@ def bench(quick: bool) -> dict:
         group = jax.jit(over_seeds(lambda k: jax.lax.map(program.pretrain, k), mesh))
         groups = [put_seeds(pad_seeds(k_bc[i:i + mesh.size], mesh.size), mesh) for i in range(0, n, mesh.size)]
         group = group.lower(groups[0]).compile()
-        row[name + "_s"] = _timed(lambda: [to_host(group(g)) for g in groups], reps)
+        row[name + "_s"] = timed(lambda: [to_host(group(g)) for g in groups], reps, warmup=0)
     res["phase1"] = row
     if quick:
         return {**res, "online": {"skipped": "--quick"}}
     one = jax.jit(program.pretrain).lower(k_bc[0]).compile()
     with ThreadPoolExecutor(2) as pool:  # two seeds at a time on two threads
-        row["two_threads_s"] = _timed(lambda: list(pool.map(lambda k: jax.block_until_ready(one(k)), k_bc)), reps)
+        row["two_threads_s"] = timed(lambda: list(pool.map(lambda k: jax.block_until_ready(one(k)), k_bc)), reps, warmup=0)
 
     # Online rounds (the online program of `make bench`'s seeds section), n seeds.
     p_envs = 4
@@ -79,12 +68,12 @@ def bench(quick: bool) -> dict:
     for name, mesh in meshes.items():
         args = put_seeds(pad_seeds((keys, bcs), padded_count(n, mesh)), mesh)
         f = jax.jit(over_seeds(jax.vmap(run), mesh)).lower(*args).compile()
-        row[name + "_s"] = _timed(lambda: outs.__setitem__(name, to_host(f(*args))), reps)
+        row[name + "_s"] = timed(lambda: outs.__setitem__(name, to_host(f(*args))), reps, warmup=0)
     half = n // 2
     g = jax.jit(jax.vmap(run)).lower(keys[:half], jax.tree.map(lambda x: x[:half], bcs)).compile()
     halves = [(keys[i * half:(i + 1) * half], jax.tree.map(lambda x: x[i * half:(i + 1) * half], bcs)) for i in range(2)]
     with ThreadPoolExecutor(2) as pool:  # two vmapped groups of n/2 on two threads
-        row["two_threads_s"] = _timed(lambda: list(pool.map(lambda a: jax.block_until_ready(g(*a)), halves)), reps)
+        row["two_threads_s"] = timed(lambda: list(pool.map(lambda a: jax.block_until_ready(g(*a)), halves)), reps, warmup=0)
     row["bitwise_two_devices_vs_one"] = bool(np.array_equal(outs["one_device"], outs["two_devices"]))
     res["online"] = row
     for part in ("phase1", "online"):
