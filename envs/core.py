@@ -49,6 +49,8 @@ class Task:
     # (name, "<camera .../>") pairs put into the scene only when a view asks for them, so
     # the default scene (and every number computed on it) stays as it was
     extra_cameras: tuple = ()
+    # The semi-guided offsets' subspace (the paper's Table 2); None: the guided axes at full weight.
+    semi_guide_mask: np.ndarray | None = None
     # The paper's per-task schedule: online frames before the first update, BC steps.
     seed_frames: int = 260
     bc_steps: int = 1000
@@ -140,6 +142,7 @@ class Env:
         self.action_size = task.action_size
         self.episode_length = task.episode_length
         self.guide_mask = np.asarray(task.guide_mask, np.float32)
+        self.semi_guide_mask = None if task.semi_guide_mask is None else np.asarray(task.semi_guide_mask, np.float32)
         self.demo_placements = validate_placements(task, task.demo_placements, what="demo placements")
         self.eval_placements = validate_placements(task, task.eval_placements, what="eval placements")
         self.placement_low = np.asarray(task.placement_low, np.float32)

@@ -27,7 +27,8 @@ def env_fns(env: Env) -> EnvFns:
     return EnvFns(reset=env.reset, step=env.step, obs=lambda s: s.obs, success=lambda s: s.success,
                   dense_reward=env.dense_reward, sample_placements=env.sample_placements,
                   eval_placements=env.eval_placements, episode_length=env.episode_length,
-                  action_size=env.action_size, guide_mask=env.guide_mask)
+                  action_size=env.action_size, guide_mask=env.guide_mask,
+                  semi_guide_mask=env.semi_guide_mask)
 
 
 def train_inputs(env: Env, demos, cfg) -> tuple[EnvFns, Demos]:

@@ -24,7 +24,8 @@ SHORTCUTS = {"frames": "frames", "parallel_envs": "parallel_envs", "eval_every":
              "reward": "reward", "ot_cost": "ot_cost", "ot_features": "ot_features", "ot_dims": "ot_dims",
              "agent_features": "agent_features", "encoder": "encoder", "bc_steps": "bc_steps",
              "bc_batch": "bc_batch", "bc_pad": "bc_pad", "bc_aux": "bc_aux_weight", "seed_frames": "seed_frames",
-             "schedule": "schedule", "ddpg_hidden": "ddpg.hidden", "ddpg_batch": "ddpg.batch_size"}
+             "schedule": "schedule", "ddpg_hidden": "ddpg.hidden", "ddpg_batch": "ddpg.batch_size",
+             "guidance": "guidance", "offset_reg": "ddpg.offset_reg"}
 
 
 def _default(cfg, field):
@@ -39,7 +40,7 @@ def parse_args(argv=None):
     from fish_jax.encoder import HEADS
     from fish_jax.ot import COSTS
     from fish_jax.recipes import RECIPES, TaskFacts, make_config
-    from fish_jax.train import AGENT_FEATURES, BASES, OT_FEATURES
+    from fish_jax.train import AGENT_FEATURES, BASES, GUIDANCE, OT_FEATURES
     fish = make_config("fish", TaskFacts())
     p = argparse.ArgumentParser(prog="python -m experiments.run", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -82,6 +83,10 @@ def parse_args(argv=None):
                                "base-action conditioning off: --set ddpg.use_base_action=false; the encoder "
                                "is frozen online (the paper's fixed encoder) in every recipe")
     shortcut(abl, "--base", "FISH's base policy (base choice; the paper's recipe takes the task's own)", choices=BASES)
+    shortcut(abl, "--guidance", "the offsets' subspace: the task's guided axes, its semi-guided ones, or all",
+             choices=GUIDANCE)
+    shortcut(abl, "--offset-reg", "offset regularisation by the soft Q-filter, its weight (the authors': 0.03)",
+             type=float)
     shortcut(abl, "--schedule", "updates after each round of P episodes, or during them (with --parallel-envs 1: "
                                 "an update every 2 steps inside the episode, the authors' schedule)",
              choices=("rounds", "interleaved"))

@@ -44,6 +44,12 @@ class DDPGConfig:
     critic_tile: int = struct.field(pytree_node=False, default=50)
     use_base_action: bool = struct.field(pytree_node=False, default=True)
     actor_out_init: float = struct.field(pytree_node=False, default=1e-3)
+    # Offset regularisation by the soft Q-filter (the paper's Table 3; 0 = off, FISH's
+    # default): the actor loss -(1 - lam) Q(s, a_r) + lam * weight * |mu(s)|^2 / (2 std^2),
+    # lam the batch fraction where the critic rates the base action (a_r = 0) above the
+    # actor's. The second term is the negative log-likelihood of a zero offset under the
+    # actor's Gaussian, as ROT's BC term is of the demo action (the authors' weight: 0.03).
+    offset_reg: float = struct.field(pytree_node=False, default=0.0)
 
 
 def _mlp(x, hidden, out, out_init=None):
@@ -178,12 +184,17 @@ def update(config: DDPGConfig, state: AgentState, batch, mask, rng):
     critic_params = optax.apply_updates(state.critic, upd)
 
     def actor_loss(p):
-        a_r = actor.apply(p, batch.z, batch.a_b)
-        a_r = jnp.clip(a_r + explore_noise(k2, a_r.shape, config.std, config.std_clip), -1, 1) * mask
-        q1, q2 = critic.apply(critic_params, batch.z, batch.a_b, a_r)
-        return -jnp.mean(jnp.minimum(q1, q2))
+        mu = actor.apply(p, batch.z, batch.a_b)
+        a_r = jnp.clip(mu + explore_noise(k2, mu.shape, config.std, config.std_clip), -1, 1) * mask
+        q = jnp.minimum(*critic.apply(critic_params, batch.z, batch.a_b, a_r))
+        if config.offset_reg <= 0:
+            return -jnp.mean(q), jnp.zeros(())
+        q_base = jnp.minimum(*critic.apply(critic_params, batch.z, batch.a_b, jnp.zeros_like(a_r)))
+        lam = jax.lax.stop_gradient(jnp.mean(q_base > q))
+        nll_zero = jnp.mean(jnp.sum((mu * mask) ** 2, -1)) / (2 * jnp.maximum(config.std, 1e-3) ** 2)
+        return -(1 - lam) * jnp.mean(q) + lam * config.offset_reg * nll_zero, lam
 
-    a_loss, ga = jax.value_and_grad(actor_loss)(state.actor)
+    (a_loss, q_filter), ga = jax.value_and_grad(actor_loss, has_aux=True)(state.actor)
     upd, actor_opt_new = opt_a.update(ga, state.actor_opt, state.actor)
     actor_new = optax.apply_updates(state.actor, upd)
     do_actor = (state.updates >= config.critic_warmup) & (state.updates % config.actor_delay == 0)
@@ -192,5 +203,6 @@ def update(config: DDPGConfig, state: AgentState, batch, mask, rng):
                                  state.critic_target, critic_params)
     new_state = AgentState(pick(actor_new, state.actor), critic_params, target_params,
                            pick(actor_opt_new, state.actor_opt), critic_opt, state.updates + 1)
-    metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q": jnp.mean(q1), "target_q": jnp.mean(target)}
+    metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q": jnp.mean(q1), "target_q": jnp.mean(target),
+               "q_filter": q_filter}
     return new_state, metrics

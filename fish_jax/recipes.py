@@ -80,7 +80,7 @@ _CHECKS = {
     "ddpg.noise_corr": (lambda v: 0 <= v < 1, "in [0, 1)"), "ddpg.critic_warmup": _NON_NEGATIVE,
     "ddpg.actor_delay": _POSITIVE, "ddpg.hidden": _POSITIVE, "ddpg.n_step": _POSITIVE,
     "ddpg.batch_size": _POSITIVE, "ddpg.actor_tile": _POSITIVE, "ddpg.critic_tile": _POSITIVE,
-    "ddpg.actor_out_init": _POSITIVE,
+    "ddpg.actor_out_init": _POSITIVE, "ddpg.offset_reg": _NON_NEGATIVE,
 }
 
 

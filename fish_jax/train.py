@@ -44,6 +44,7 @@ SCHEDULES = ("rounds", "interleaved")
 OT_FEATURES = ("z", "relational")
 AGENT_FEATURES = ("z", "relational", "deviation")
 DEVIATION_SCALES = ("motion", "placements")
+GUIDANCE = ("guided", "semi", "unguided")  # the offsets' subspace (the paper's Table 2)
 ENCODERS = HEADS + ("identity",)  # "identity": z is the observation itself (no phase 1)
 PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
 
@@ -126,6 +127,7 @@ class EnvFns(NamedTuple):
     episode_length: int
     action_size: int
     guide_mask: Any  # [A]
+    semi_guide_mask: Any = None  # [A], the semi-guided subspace (None: the guided axes at full weight)
 
 
 class Demos(NamedTuple):
@@ -155,6 +157,9 @@ class TrainConfig:
     # placement alone gives the first frames' views, so that a task whose object moves by
     # millimetres gets unit-scale deviations too; fish_jax.relational.robot_offsets_spread).
     deviation_scale: str = struct.field(pytree_node=False, default="motion")
+    # The subspace the offsets live in (GUIDANCE): the task's guided mask, its semi-guided
+    # one, or every action axis (unguided; fish_jax.train.offset_mask).
+    guidance: str = struct.field(pytree_node=False, default="guided")
     frames: int = struct.field(pytree_node=False, default=2000)
     parallel_envs: int = struct.field(pytree_node=False, default=10)
     seed_frames: int = struct.field(pytree_node=False, default=260)
@@ -232,6 +237,20 @@ class Program(NamedTuple):
     rewards: Callable  # (context, episode dict) -> per-step rewards [P, T] (OT or oracle, unscaled)
 
 
+def offset_mask(guidance: str, env_fns: EnvFns) -> np.ndarray:
+    """The residual's mask [A] for `guidance` (GUIDANCE): the task's guided mask, its
+    semi-guided one (default: the guided axes at full weight), or all ones (unguided)."""
+    guided = np.asarray(env_fns.guide_mask, np.float32)
+    if guidance == "guided":
+        return guided
+    if guidance == "semi":
+        semi = env_fns.semi_guide_mask
+        return (guided > 0).astype(np.float32) if semi is None else np.asarray(semi, np.float32)
+    if guidance == "unguided":
+        return np.ones_like(guided)
+    raise ConfigError(f"unknown guidance {guidance!r}; valid: {', '.join(GUIDANCE)}")
+
+
 def base_kind_of(config: TrainConfig) -> str:
     """The base policy a config runs: FISH's `base`, or the method itself."""
     return config.base if config.method == "fish" else config.method
@@ -293,7 +312,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     agent_dim = config.feature_dim * (2 if config.agent_features == "deviation" else 1)
     config = config.for_env(env_fns).replace(ddpg=scale_action_tiles(config.ddpg, agent_dim))
     T, A, P = int(env_fns.episode_length), int(env_fns.action_size), config.parallel_envs
-    mask = jnp.asarray(env_fns.guide_mask, jnp.float32)
+    mask = jnp.asarray(offset_mask(config.guidance, env_fns))
     eval_placements = jnp.asarray(env_fns.eval_placements, jnp.float32)
     demo_pixels, demo_actions = jnp.asarray(demos.pixels), jnp.asarray(demos.actions, jnp.float32)
     model = bc_policy(config, A)

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from fish_jax import ddpg
-from fish_jax.replay import replay_add, replay_init, replay_sample
+from fish_jax.replay import Batch, replay_add, replay_init, replay_sample
 
 T, P, STEP = 10, 16, 0.2
 BIAS = jnp.array([0.3, -0.25])  # the base policy heads for goal + BIAS
@@ -124,3 +124,36 @@ def test_correlated_noise_has_unit_variance_and_lag_one_correlation(rho):
     assert abs(e.var() - 1.0) < 0.05
     lag1 = np.mean(e[1:] * e[:-1]) / np.mean(e * e)
     assert abs(lag1 - rho) < 0.03, lag1
+
+
+def _bandit_batch(rng, n=256):
+    """One-step transitions (discount 0): reward -(a_r - 0.5)^2 on the first action axis, so
+    an offset of 0.5 beats the base action (a_r = 0) everywhere."""
+    kz, ka = jax.random.split(rng)
+    a_r = jax.random.uniform(ka, (n, 2), minval=-1, maxval=1)
+    z = jax.random.normal(kz, (n, FEAT))
+    zeros = jnp.zeros((n, 2))
+    return Batch(z=z, a_b=zeros, a_r=a_r, reward=-(a_r[:, 0] - 0.5) ** 2, discount=jnp.zeros(n),
+                 next_z=z, next_a_b=zeros)
+
+
+def test_the_soft_q_filter_is_the_fraction_where_the_base_action_rates_higher_and_lets_a_useful_offset_through():
+    cfg = CFG.replace(critic_warmup=0, actor_lr=1e-3, critic_lr=1e-3, offset_reg=0.03)
+    batch = _bandit_batch(jax.random.PRNGKey(0))
+    state = ddpg.agent_init(jax.random.PRNGKey(1), cfg, FEAT, 2)
+    run = jax.jit(lambda s, keys: jax.lax.scan(lambda s, k: ddpg.update(cfg, s, batch, MASK, k), s, keys))
+    state, m = run(state, jax.random.split(jax.random.PRNGKey(2), 600))
+    # the filter by hand, for one more update: the critic it reads is the updated one
+    rng = jax.random.PRNGKey(3)
+    new, m1 = jax.jit(lambda s: ddpg.update(cfg, s, batch, MASK, rng))(state)
+    actor, critic = ddpg.networks(cfg, 2)
+    mu = actor.apply(state.actor, batch.z, batch.a_b)
+    a_r = jnp.clip(mu + ddpg.explore_noise(jax.random.split(rng)[1], mu.shape, cfg.std, cfg.std_clip), -1, 1) * MASK
+    q = jnp.minimum(*critic.apply(new.critic, batch.z, batch.a_b, a_r))
+    q_base = jnp.minimum(*critic.apply(new.critic, batch.z, batch.a_b, jnp.zeros_like(a_r)))
+    np.testing.assert_allclose(float(m1["q_filter"]), float(jnp.mean(q_base > q)), atol=1e-6)
+    assert float(m["q_filter"][:20].mean()) > 0.05  # early on the base rated higher often: the regulariser acted
+    # the offset that helps survives the regulariser: the filter has let go of it
+    assert abs(float(mu[:, 0].mean()) - 0.5) < 0.15 and float(m["q_filter"][-50:].mean()) < 0.3, (
+        float(mu[:, 0].mean()), m["q_filter"][-50:])
+    assert float(jax.jit(lambda s: ddpg.update(CFG.replace(critic_warmup=0), s, batch, MASK, rng))(state)[1]["q_filter"]) == 0

@@ -7,7 +7,7 @@ import pytest
 from experiments import common
 from experiments.diagnostics.state import state_observation
 from fish_jax import ddpg
-from fish_jax.train import ConfigError, Demos, TrainConfig, make_train
+from fish_jax.train import ConfigError, Demos, TrainConfig, make_train, offset_mask
 
 
 def test_state_adapter_gives_the_demos_state_features_that_follow_the_expert(peg_env, peg_demos):
@@ -30,6 +30,8 @@ def test_config_errors(peg_env):
         make_train(fns, demos, TrainConfig(encoder="identity", base="bc"))
     with pytest.raises(ConfigError, match="valid: vinn, openloop, bc"):
         make_train(fns, demos, TrainConfig(encoder="identity", base="replay"))
+    with pytest.raises(ConfigError, match="valid: guided, semi, unguided"):
+        make_train(fns, demos, TrainConfig(encoder="identity", guidance="half"))
     with pytest.raises(ConfigError, match="valid: cosine, euclidean"):
         make_train(fns, demos, TrainConfig(encoder="identity", ot_cost="l2"))
     with pytest.raises(ConfigError, match=r"ot_dims must be .* \[0, 8\)"):
@@ -125,3 +127,12 @@ def test_interleaved_schedule_traces_with_the_rounds_metrics(peg_env):
         carry, metrics = jax.eval_shape(lambda c, x: program.rounds(c, x, 2), carry, ctx)
         shapes[schedule] = jax.tree.map(lambda a: a.shape, metrics)
     assert shapes["interleaved"] == shapes["rounds"] and shapes["rounds"]["updates"] == (2,)
+
+
+def test_offset_masks_of_the_guidance_variants(peg_env):
+    fns = common.env_fns(peg_env)
+    np.testing.assert_array_equal(offset_mask("guided", fns), [1, 1, 0])
+    np.testing.assert_array_equal(offset_mask("unguided", fns), [1, 1, 1])
+    fns = fns._replace(guide_mask=np.array([0.3, 1.0, 0.0]))  # key insertion's
+    np.testing.assert_array_equal(offset_mask("semi", fns), [1, 1, 0])  # the guided axes at full weight
+    np.testing.assert_array_equal(offset_mask("semi", fns._replace(semi_guide_mask=np.array([1, 1, 1, 0]))), [1, 1, 1, 0])

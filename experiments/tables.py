@@ -1,0 +1,393 @@
+"""`python -m experiments.tables`: the paper's tables in simulation, with intervals.
+
+    python -m experiments.tables                        # every table, every task that exists, 5 seeds
+    python -m experiments.tables --tables methods --tasks peg_in_cup
+    python -m experiments.tables --list                 # the cells and their state, nothing run
+
+Each cell is one row (a method, or FISH with an ablation's override) on one task: an
+`experiments.run` run over the seeds on the task's fixed evaluation placements, in
+`--runs/<task>/<row>`.  The matrix is resumable: a finished cell (its metrics.json made
+with the same config) is read, never recomputed; an interrupted one resumes from its
+checkpoint.  Cells whose configs are equal are one run (FISH's row in the methods table
+is the guided row of the guidance table), and every cell of a recipe shares the phase-1
+cache (`--cache-dir`).  Cells skip the reward check and the media (`experiments.run`
+gives both).
+
+Writes TABLES.md, tables.csv (one line per cell, with its per-seed success) and one bar
+chart per table into `--out`: each cell the mean success over seeds with its 95%
+bootstrap interval and the paper's number beside it; per row, the mean and interquartile
+mean over tasks x seeds with stratified-bootstrap intervals (experiments.stats).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import datetime
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+from typing import NamedTuple
+
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".jax_cache")))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+# The paper's nine tasks, by the names their envs take here (the ones not in envs.TASKS
+# do not exist yet; a table covers those that do).
+PAPER_TASKS = ("door_open", "drawer_open", "light_switch", "cube_flip", "bottle_cap", "bill_pick", "peg_in_cup",
+               "bagel_flip", "key_insertion")
+TASK_LABELS = {"door_open": "door", "drawer_open": "drawer", "light_switch": "light switch", "cube_flip": "cube flip",
+               "bottle_cap": "bottle cap", "bill_pick": "bill pick", "peg_in_cup": "peg in cup",
+               "bagel_flip": "bagel flip", "key_insertion": "key insertion", "peg_in_cup_one_demo": "peg in cup, 1 demo"}
+
+
+def _paper(*values):
+    return dict(zip(PAPER_TASKS, values))
+
+
+class Row(NamedTuple):
+    label: str
+    method: str  # an experiments.run --method
+    overrides: tuple = ()  # --set FIELD=VALUE strings on the fish recipe
+    paper: dict = {}  # task -> the paper's success (10 trials; 5 on the Stretch tasks)
+    missing: str = ""  # why the row cannot run here (nothing is run for it)
+
+
+class Table(NamedTuple):
+    key: str
+    title: str
+    source: str  # where the paper reports it
+    paper_tasks: tuple  # the tasks the paper runs it on; peg-in-cup stands in while none exists
+    rows: tuple
+
+
+NOT_YET = "not implemented yet"
+TABLES = {t.key: t for t in (
+    Table("methods", "Success by method", "the paper's Table I", PAPER_TASKS, (
+        Row("open-loop", "openloop", paper=_paper(.2, .2, .2, .1, .0, .2, .1, .1, .3)),
+        Row("VINN (BC encoder)", "vinn", paper=_paper(.2, .2, .2, .1, .0, .1, .3, .3, .3)),
+        Row("BC", "bc", paper=_paper(.2, .0, .0, .0, .0, .0, .5, .3, .3)),
+        Row("ROT", "rot", paper=_paper(.0, .0, .6, .0, .0, .0, .5, .5, .6), missing=NOT_YET),
+        Row("RDAC", "rdac", paper=_paper(.0, .0, .0, .0, .0, .0, .4, .0, .0), missing=NOT_YET),
+        Row("FISH", "fish", paper=_paper(1., 1., 1., 1., 1., .8, .9, .9, .8)))),
+    Table("guidance", "Offset guidance", "the paper's guidance figure (numbers in a plot only)",
+          ("bagel_flip", "bill_pick", "cube_flip"), (
+        Row("guided", "fish", ("guidance=guided",)),
+        Row("semi-guided", "fish", ("guidance=semi",)),
+        Row("unguided", "fish", ("guidance=unguided",)))),
+    Table("offset_reg", "Offset regularisation by the soft Q-filter", "the paper's Table II",
+          ("bagel_flip", "bill_pick"), (
+        Row("with (weight 0.03)", "fish", ("ddpg.offset_reg=0.03",), paper={"bagel_flip": .4, "bill_pick": .4}),
+        Row("without (FISH)", "fish", (), paper={"bagel_flip": .9, "bill_pick": .8}))),
+    Table("base", "FISH's base policy", "the paper's Table III", ("bagel_flip", "bill_pick"), (
+        Row("IRL from scratch", "irl", paper={"bagel_flip": .0, "bill_pick": .0}, missing=NOT_YET),
+        Row("open-loop", "fish", ("base=openloop",), paper={"bagel_flip": .1, "bill_pick": .8}),
+        Row("BC", "fish", ("base=bc",), paper={"bagel_flip": .7, "bill_pick": .0}),
+        Row("VINN (BC encoder)", "fish", ("base=vinn",), paper={"bagel_flip": .9, "bill_pick": .0}))),
+    Table("encoder", "Fixed encoder and base-action conditioning", "the paper's Table V",
+          ("bagel_flip", "bill_pick"), (
+        Row("fixed, without the base action", "fish", ("ddpg.use_base_action=false",),
+            paper={"bagel_flip": .6, "bill_pick": .1}),
+        Row("fine-tuned online, with the base action", "fish", paper={"bagel_flip": .9, "bill_pick": .0},
+            missing=NOT_YET),
+        Row("fixed, with the base action (FISH)", "fish", (), paper={"bagel_flip": .9, "bill_pick": .8}))),
+)}
+# The paper's Table IV (encoders pretrained on internet data) needs weights that cannot be
+# downloaded here; fish_jax.encoder's loader takes user-supplied ones.
+
+# --quick: the tiny run of the test suite (tests/test_run.py), 2 seeds.
+QUICK = ("frames=120", "parallel_envs=2", "bc_steps=5", "bc_batch=8", "seed_frames=40", "ddpg.hidden=32",
+         "ddpg.batch_size=16")
+
+
+def table_tasks(table: Table, available) -> tuple:
+    """The tasks a table covers: every paper task that exists for the methods table; for an
+    ablation, the paper's tasks for it that exist, else peg-in-cup."""
+    have = [t for t in table.paper_tasks if t in available]
+    if table.key == "methods":
+        return tuple(have) + tuple(t for t in available if t not in PAPER_TASKS)
+    return tuple(have) or ("peg_in_cup",)
+
+
+def _slug(row: Row) -> str:
+    parts = [row.method] + [re.sub(r"[^A-Za-z0-9.=_-]", "", o) for o in row.overrides]
+    return "__".join(parts)
+
+
+def _same_guidance_as_guided(overrides, env) -> tuple:
+    """`overrides` with a guidance that gives the task's guided mask dropped (peg-in-cup's
+    semi-guided mask is its guided one): equal masks, one run."""
+    import numpy as np
+    from experiments import common
+    from fish_jax.train import offset_mask
+    fns = common.env_fns(env)
+    return tuple(o for o in overrides if not (o.startswith("guidance=") and np.array_equal(
+        offset_mask(o.split("=", 1)[1], fns), offset_mask("guided", fns))))
+
+
+class Cell(NamedTuple):
+    table: str
+    row: Row
+    task: str
+    argv: tuple  # experiments.run's flags, without --out and resume flags
+    out: str
+    record: dict  # the config record its run writes (experiments.pipeline.config_record)
+
+
+def _run_argv(row: Row, task: str, seeds: str, cache_dir: str, quick: bool, devices) -> list:
+    argv = ["--task", task, "--method", row.method, "--seeds", seeds, "--cache-dir", cache_dir,
+            "--skip-reward-check", "--no-media"] + (["--chunk", "1"] if quick else [])
+    for o in (QUICK if quick else ()) + tuple(row.overrides):
+        argv += ["--set", o]
+    return argv + ([] if devices is None else ["--devices", str(devices)])
+
+
+def plan(tables, tasks, seeds: str, runs_dir: str, cache_dir: str, quick: bool = False, devices=None):
+    """The cells of `tables` (keys of TABLES) on `tasks`, as {(table, row label, task): Cell or
+    None for a row that cannot run}; cells with equal configs share the first one's folder."""
+    import envs
+    from experiments import common, run
+    from experiments.pipeline import build_config, config_record
+    cells, by_record, made = {}, {}, {}
+    for key in tables:
+        table = TABLES[key]
+        for task in table_tasks(table, tasks):
+            for row in table.rows:
+                if row.missing:
+                    cells[(key, row.label, task)] = None
+                    continue
+                if task not in made:
+                    made[task] = envs.make(task)
+                env = made[task]
+                row = row._replace(overrides=_same_guidance_as_guided(row.overrides, env))
+                argv = _run_argv(row, task, seeds, cache_dir, quick, devices)
+                out = os.path.join(runs_dir, task, _slug(row))
+                args = run.parse_args(argv + ["--out", out])
+                cfg = build_config(args, env).for_env(common.env_fns(env))
+                record = config_record(args, cfg, common.get_demos(env, None, cache_dir))
+                out = by_record.setdefault(json.dumps(record, sort_keys=True), out)
+                cells[(key, row.label, task)] = Cell(key, row, task, tuple(argv), out, record)
+    return cells
+
+
+def cell_state(cell: Cell) -> str:
+    """'done' (metrics.json with this cell's config), 'partial' (a checkpoint to resume),
+    'stale' (made with another config) or 'todo'."""
+    from experiments.pipeline import config_differences
+    metrics, config = os.path.join(cell.out, "metrics.json"), os.path.join(cell.out, "config.json")
+    if not os.path.exists(config):
+        return "todo"
+    with open(config) as f:
+        if config_differences(json.load(f), cell.record):
+            return "stale"
+    if os.path.exists(metrics):
+        return "done"
+    return "partial" if os.path.exists(os.path.join(cell.out, "checkpoints", "latest")) else "todo"
+
+
+def run_cell(cell: Cell, state: str) -> None:
+    """Run or resume one cell in this process (compiled programs stay for the next)."""
+    from experiments import run
+    flag = {"partial": ["--resume"], "stale": ["--overwrite"]}.get(state, ["--overwrite"])
+    run.main(list(cell.argv) + ["--out", cell.out] + flag)
+
+
+def read_cell(cell: Cell) -> dict:
+    with open(os.path.join(cell.out, "metrics.json")) as f:
+        m = json.load(f)
+    return {"per_seed": m["success_per_seed"], "mean": m["success_mean"], "ci95": m["success_ci95"],
+            "seconds": m.get("timing_s", {}).get("total"), "seeds": m["seeds"]}
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.2f}"
+
+
+def summarize(cells, results) -> dict:
+    """{table: {"tasks": [...], "rows": [{label, cells: {task: result | None}, paper, aggregate}]}}."""
+    from experiments.stats import AGGREGATES, stratified_bootstrap_ci
+    out = {}
+    for key, table in TABLES.items():
+        tasks = sorted({t for (k, _, t) in cells if k == key}, key=lambda t: (PAPER_TASKS + (t,)).index(t))
+        if not tasks:
+            continue
+        rows = []
+        for row in table.rows:
+            per_task = {t: results.get((key, row.label, t)) for t in tasks}
+            got = [r["per_seed"] for r in per_task.values() if r is not None]
+            agg = {name: stratified_bootstrap_ci(got, fn) for name, fn in AGGREGATES.items()} if got else None
+            rows.append({"label": row.label, "method": row.method, "overrides": list(row.overrides),
+                         "missing": row.missing, "cells": per_task, "paper": {t: row.paper.get(t) for t in tasks},
+                         "aggregate": agg})
+        out[key] = {"title": table.title, "source": table.source, "tasks": tasks, "rows": rows}
+    return out
+
+
+def markdown(summary, header: str) -> str:
+    lines = ["# The paper's tables in simulation", "", header, ""]
+    for key, t in summary.items():
+        lines += [f"## {t['title']} ({t['source']})", ""]
+        cols = [TASK_LABELS.get(x, x) for x in t["tasks"]] + ["mean over tasks", "IQM over tasks"]
+        lines += ["| row | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+        for r in t["rows"]:
+            cells = []
+            for task in t["tasks"]:
+                res, paper = r["cells"][task], r["paper"][task]
+                ref = "" if paper is None else f" [{paper:.1f}]"
+                if res is None:
+                    cells.append((r["missing"] or "not run") + ref)
+                else:
+                    lo, hi = res["ci95"]
+                    cells.append(f"{_fmt(res['mean'])} ({_fmt(lo)}–{_fmt(hi)}){ref}")
+            for name in ("mean", "iqm"):
+                a = (r["aggregate"] or {}).get(name)
+                cells.append("" if a is None else f"{_fmt(a[0])} ({_fmt(a[1])}–{_fmt(a[2])})")
+            lines.append(f"| {r['label']} | " + " | ".join(cells) + " |")
+        lines += ["", f"![{t['title']}](table_{key}.png)", ""]
+    return "\n".join(lines)
+
+
+def write_csv(summary, path: str) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["table", "row", "method", "overrides", "task", "seeds", "success_mean", "ci95_lo", "ci95_hi",
+                    "paper", "success_per_seed", "seconds"])
+        for key, t in summary.items():
+            for r in t["rows"]:
+                for task in t["tasks"]:
+                    res, paper = r["cells"][task], r["paper"][task]
+                    if res is None:
+                        w.writerow([key, r["label"], r["method"], " ".join(r["overrides"]), task, "", "", "", "",
+                                    "" if paper is None else paper, r["missing"] or "not run", ""])
+                        continue
+                    w.writerow([key, r["label"], r["method"], " ".join(r["overrides"]), task,
+                                " ".join(map(str, res["seeds"])), f"{res['mean']:.4f}", f"{res['ci95'][0]:.4f}",
+                                f"{res['ci95'][1]:.4f}", "" if paper is None else paper,
+                                " ".join(f"{s:g}" for s in res["per_seed"]),
+                                "" if res["seconds"] is None else f"{res['seconds']:.0f}"])
+
+
+def bar_chart(table: dict, path: str) -> None:
+    """Grouped bars, one group per row and one bar per task with its 95% interval; the
+    paper's number as a black tick; rows that did not run are marked."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+    rows, tasks = table["rows"], table["tasks"]
+    width = 0.8 / len(tasks)
+    fig, ax = plt.subplots(figsize=(max(4.5, 1.3 * len(rows) + 1.5), 3.4))
+    for j, task in enumerate(tasks):
+        xs = np.arange(len(rows)) - 0.4 + width * (j + 0.5)
+        label = TASK_LABELS.get(task, task)
+        for x, r in zip(xs, rows):
+            res, paper = r["cells"][task], r["paper"][task]
+            if res is None:
+                ax.text(x, 0.02, "n/a", ha="center", va="bottom", fontsize=6, rotation=90)
+            else:
+                lo, hi = res["ci95"]
+                ax.bar(x, res["mean"], width, color=f"C{j}", label=label,
+                       yerr=[[res["mean"] - lo], [hi - res["mean"]]], capsize=2, ecolor="0.3")
+                label = None  # one legend entry per task
+            if paper is not None:
+                ax.plot([x - width / 2, x + width / 2], [paper, paper], color="k", lw=1.5)
+    ax.plot([], [], color="k", lw=1.5, label="paper")
+    ax.set_xticks(np.arange(len(rows)), [r["label"] for r in rows], fontsize=7, rotation=15, ha="right")
+    ax.set(ylabel="success (95% CI over seeds)", ylim=(0, 1.08), title=table["title"])
+    ax.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def _commit() -> str:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
+                              cwd=os.path.dirname(__file__), timeout=10).stdout.strip() or "unknown"
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+
+
+def main(argv=None) -> dict:
+    p = argparse.ArgumentParser(prog="python -m experiments.tables", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tables", default=",".join(TABLES), help="comma list of: %(default)s")
+    p.add_argument("--tasks", default=None, help="comma list of tasks (default: every task that exists)")
+    p.add_argument("--seeds", default="5", help="as experiments.run's --seeds (default: %(default)s)")
+    p.add_argument("--out", default=os.path.join("results", "tables"), help="TABLES.md, tables.csv and the charts "
+                                                                           "(default: %(default)s)")
+    p.add_argument("--runs", default=os.path.join("runs", "tables"), help="the cells' run folders (default: %(default)s)")
+    p.add_argument("--cache-dir", default=None, help="demos and phase-1 encoders, shared by the cells (default: ./cache)")
+    p.add_argument("--devices", type=int, default=None, help="as experiments.run's --devices")
+    p.add_argument("--quick", action="store_true", help="the test suite's tiny runs: 2 seeds, a few frames "
+                                                       "(numbers meaningless; the harness only)")
+    p.add_argument("--list", action="store_true", help="print the cells and their state, run nothing")
+    args = p.parse_args(argv)
+    import envs
+    from experiments import common
+    keys = [k for k in args.tables.split(",") if k]
+    bad = [k for k in keys if k not in TABLES]
+    if bad or not keys:
+        p.error(f"--tables: unknown {', '.join(bad) or '(none given)'}; valid: {', '.join(TABLES)}")
+    tasks = tuple(envs.TASKS) if args.tasks is None else tuple(t for t in args.tasks.split(",") if t)
+    bad = [t for t in tasks if t not in envs.TASKS]
+    if bad or not tasks:
+        p.error(f"--tasks: unknown {', '.join(bad) or '(none given)'}; valid: {', '.join(envs.TASKS)}")
+    seeds = "2" if args.quick and args.seeds == "5" else args.seeds
+    cache_dir = args.cache_dir or common.DEFAULT_CACHE
+    t_start = time.time()
+    try:
+        cells = plan(keys, tasks, seeds, args.runs, cache_dir, args.quick, args.devices)
+    except SystemExit as e:  # experiments.run refused a cell's flags (its message is printed)
+        sys.exit(e.code)
+    todo = {}
+    for c in {c.out: c for c in cells.values() if c is not None}.values():
+        todo[c.out] = (c, cell_state(c))
+    if args.list:
+        for (key, label, task), c in cells.items():
+            state = "cannot run: " + TABLES[key].rows[[r.label for r in TABLES[key].rows].index(label)].missing \
+                if c is None else f"{todo[c.out][1]:8s} {c.out}"
+            print(f"{key:11s} {label:40s} {task:20s} {state}")
+        return {}
+    runs = [(c, s) for c, s in todo.values() if s != "done"]
+    print(f"[tables] {len(todo)} run(s) for {len(cells)} cell(s): {len(todo) - len(runs)} done, {len(runs)} to run",
+          file=sys.stderr, flush=True)
+    for i, (c, state) in enumerate(runs):
+        extra = " ".join(c.row.overrides)
+        print(f"[tables] {i + 1}/{len(runs)}: {c.row.method} on {c.task}{' (' + extra + ')' if extra else ''}"
+              f"{' (resumed)' if state == 'partial' else ''} -> {c.out}", file=sys.stderr, flush=True)
+        try:
+            run_cell(c, state)
+        except SystemExit as e:
+            if e.code:
+                print(f"error: the cell {c.out} failed (above); finished cells are kept, rerun to continue",
+                      file=sys.stderr)
+                sys.exit(e.code)
+    results = {k: read_cell(c) for k, c in cells.items() if c is not None}
+    summary = summarize(cells, results)
+    os.makedirs(args.out, exist_ok=True)
+    n_seeds = len(next(iter(results.values()))["per_seed"]) if results else 0
+    cell_seconds = {c.out: read_cell(c)["seconds"] or 0 for c, _ in todo.values()}
+    header = (f"Made by `python -m experiments.tables {' '.join(argv if argv is not None else sys.argv[1:])}`"
+              f" on {datetime.date.today().isoformat()}, commit {_commit()}, {common.machine().get('cpu', '')}."
+              f"{' **--quick: tiny runs, the numbers mean nothing.**' if args.quick else ''}\n\n"
+              f"Each cell: the mean success over {n_seeds} seeds (each seed's success over the task's "
+              f"fixed evaluation placements) with its 95% bootstrap interval, and in brackets the paper's number "
+              f"(10 trials on the robot, 5 on the Stretch). Per row, over tasks x seeds: the mean and the "
+              f"interquartile mean (IQM) with stratified-bootstrap 95% intervals. Cells with equal configs are one "
+              f"run. The runs' wall time, phase 1 included where it was not cached: "
+              f"{sum(cell_seconds.values()) / 60:.1f} min over {len(cell_seconds)} run(s); this invocation "
+              f"{(time.time() - t_start) / 60:.1f} min.")
+    with open(os.path.join(args.out, "TABLES.md"), "w") as f:
+        f.write(markdown(summary, header) + "\n")
+    write_csv(summary, os.path.join(args.out, "tables.csv"))
+    for key, t in summary.items():
+        bar_chart(t, os.path.join(args.out, f"table_{key}.png"))
+    print(f"tables: {os.path.join(args.out, 'TABLES.md')}, tables.csv and {len(summary)} chart(s)")
+    return summary
+
+
+if __name__ == "__main__":
+    main()
