@@ -94,8 +94,8 @@ TABLES = {t.key: t for t in (
             missing=NOT_YET),
         Row("fixed, with the base action (FISH)", "fish", (), paper={"bagel_flip": .9, "bill_pick": .8}))),
 )}
-# The paper's Table IV (encoders pretrained on internet data) needs weights that cannot be
-# downloaded here; fish_jax.encoder's loader takes user-supplied ones.
+# The paper's Table IV (encoders pretrained on internet data) is not here: no such weights
+# can be downloaded on this machine, and there is no loader for user-supplied ones yet.
 
 # --quick: the tiny run of the test suite (tests/test_run.py), 2 seeds.
 QUICK = ("frames=120", "parallel_envs=2", "bc_steps=5", "bc_batch=8", "seed_frames=40", "ddpg.hidden=32",
