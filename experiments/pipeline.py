@@ -20,6 +20,7 @@ from experiments import common, devices, plots
 from experiments.reward_check import (N_PERTURBED, N_PLACEMENTS, make_reward_check, plot as plot_reward_check,
                                       rollouts_per_check, summarize)
 from experiments.diagnostics.state import state_overrides
+from fish_jax.encoder_weights import weights_digest
 from fish_jax.recipes import make_config
 from fish_jax.sharding import over_seeds, pad_seeds, padded_count, put_seeds, seed_sharding, to_host
 from fish_jax.train import TrainConfig, make_train
@@ -188,6 +189,7 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir, mesh=None):
     variant = "" if cfg.encoder == "dense" else f"_{cfg.encoder}"  # the paper's recipe keeps the old names
     variant += f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else ""
     variant += f"_obj{cfg.bc_object_weight:g}x{cfg.bc_object_frames}" if cfg.bc_object_weight else ""
+    variant += f"_weights{weights_digest(cfg.encoder_weights)}" if cfg.encoder_weights else ""
     paths = [os.path.join(cache_dir, env.name,
                           f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_pad{cfg.bc_pad}{variant}_{digest}")
              for s in seeds]

@@ -25,7 +25,7 @@ SHORTCUTS = {"frames": "frames", "parallel_envs": "parallel_envs", "eval_every":
              "agent_features": "agent_features", "encoder": "encoder", "bc_steps": "bc_steps",
              "bc_batch": "bc_batch", "bc_pad": "bc_pad", "bc_aux": "bc_aux_weight", "seed_frames": "seed_frames",
              "schedule": "schedule", "ddpg_hidden": "ddpg.hidden", "ddpg_batch": "ddpg.batch_size",
-             "guidance": "guidance", "offset_reg": "ddpg.offset_reg"}
+             "guidance": "guidance", "offset_reg": "ddpg.offset_reg", "encoder_weights": "encoder_weights"}
 
 
 def _default(cfg, field):
@@ -87,6 +87,8 @@ def parse_args(argv=None):
              choices=GUIDANCE)
     shortcut(abl, "--offset-reg", "offset regularisation by the soft Q-filter, its weight (the authors': 0.03)",
              type=float)
+    shortcut(abl, "--encoder-weights", "a .npz of your own encoder weights (fish_jax.encoder_weights) in place "
+                                       "of BC's encoder, frozen; none ship with the project", metavar="PATH")
     shortcut(abl, "--schedule", "updates after each round of P episodes, or during them (with --parallel-envs 1: "
                                 "an update every 2 steps inside the episode, the authors' schedule)",
              choices=("rounds", "interleaved"))
@@ -105,7 +107,7 @@ def parse_args(argv=None):
     io.add_argument("--overwrite", action="store_true", help="delete an existing --out first")
     io.add_argument("--chunk", type=int, default=2, help="rounds per compiled chunk: progress and checkpoints "
                                                          "(default: %(default)s)")
-    shortcut(io, "--eval-every", "evaluate every N rounds", type=int)
+    shortcut(io, "--eval-every", "evaluate every N rounds (0: only at the end)", type=int)
     io.add_argument("--no-media", action="store_true", help="skip plots and GIFs")
 
     env_int = lambda name, default: int(os.environ.get(name, default))

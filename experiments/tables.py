@@ -64,6 +64,9 @@ class Table(NamedTuple):
 
 
 NOT_YET = "not implemented yet"
+# No such weights can be downloaded here; a user's run them with --encoder-weights PATH
+# (fish_jax.encoder_weights) on the task by experiments.run.
+NEEDS_WEIGHTS = "needs your weights"
 TABLES = {t.key: t for t in (
     Table("methods", "Success by method", "the paper's Table I", PAPER_TASKS, (
         Row("open-loop", "openloop", paper=_paper(.2, .2, .2, .1, .0, .2, .1, .1, .3)),
@@ -86,6 +89,11 @@ TABLES = {t.key: t for t in (
         Row("open-loop", "fish", ("base=openloop",), paper={"bagel_flip": .1, "bill_pick": .8}),
         Row("BC", "fish", ("base=bc",), paper={"bagel_flip": .7, "bill_pick": .0}),
         Row("VINN (BC encoder)", "fish", ("base=vinn",), paper={"bagel_flip": .9, "bill_pick": .0}))),
+    Table("pretrained", "Encoders pretrained on internet data", "the paper's Table IV", ("bagel_flip", "bill_pick"), (
+        Row("ImageNet", "fish", paper={"bagel_flip": .0, "bill_pick": .0}, missing=NEEDS_WEIGHTS),
+        Row("R3M", "fish", paper={"bagel_flip": .0, "bill_pick": .1}, missing=NEEDS_WEIGHTS),
+        Row("MVP", "fish", paper={"bagel_flip": .3, "bill_pick": .0}, missing=NEEDS_WEIGHTS),
+        Row("BC's own (FISH)", "fish", paper={"bagel_flip": .9, "bill_pick": .8}))),
     Table("encoder", "Fixed encoder and base-action conditioning", "the paper's Table V",
           ("bagel_flip", "bill_pick"), (
         Row("fixed, without the base action", "fish", ("ddpg.use_base_action=false",),
@@ -94,8 +102,6 @@ TABLES = {t.key: t for t in (
             missing=NOT_YET),
         Row("fixed, with the base action (FISH)", "fish", (), paper={"bagel_flip": .9, "bill_pick": .8}))),
 )}
-# The paper's Table IV (encoders pretrained on internet data) is not here: no such weights
-# can be downloaded on this machine, and there is no loader for user-supplied ones yet.
 
 # --quick: the tiny run of the test suite (tests/test_run.py), 2 seeds.
 QUICK = ("frames=120", "parallel_envs=2", "bc_steps=5", "bc_batch=8", "seed_frames=40", "ddpg.hidden=32",
@@ -325,6 +331,11 @@ def main(argv=None) -> dict:
                                                        "(numbers meaningless; the harness only)")
     p.add_argument("--list", action="store_true", help="print the cells and their state, run nothing")
     args = p.parse_args(argv)
+    from experiments.devices import DeviceError, configure
+    try:  # before anything starts JAX's backend (a task's MJX model does)
+        configure(args.devices)
+    except DeviceError as e:
+        p.error(str(e))
     import envs
     from experiments import common
     keys = [k for k in args.tables.split(",") if k]

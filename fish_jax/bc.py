@@ -122,10 +122,11 @@ def remaining_motion(actions):
 
 def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e-4, pad: int = 4,
               remaining=None, aux_weight: float = 0.0, object_obs=None, object_pixels=None,
-              object_weight: float = 0.0):
+              object_weight: float = 0.0, frozen_encoder: bool = False):
     """One Adam step on a batch with random-shift augmentation; returns (state, loss).
     `object_obs` [b', H, W, C] with their objects' pixel locations `object_pixels` [b', 2]
-    (x, y): the object term (module doc), on frames shifted like the batch's."""
+    (x, y): the object term (module doc), on frames shifted like the batch's.
+    `frozen_encoder`: the encoder's gradient is zero (Adam then leaves it as it is)."""
     obs = random_shift(rng, obs, pad)
     targets = None
     if object_obs is not None and object_weight > 0:
@@ -133,13 +134,16 @@ def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e
         targets = pixels_to_keypoints(shifted_pixels(object_pixels, offs, pad), obs.shape[-3:-1])
     loss, g = jax.value_and_grad(bc_loss)(state.params, model, obs, actions, remaining, aux_weight,
                                           object_obs, targets, object_weight)
+    if frozen_encoder:
+        g = {**g, "params": {**g["params"], "encoder": jax.tree.map(jnp.zeros_like, g["params"]["encoder"])}}
     upd, opt = optax.adam(lr).update(g, state.opt_state, state.params)
     return BCState(optax.apply_updates(state.params, upd), opt, state.step + 1), loss
 
 
 def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, batch_size: int = 64,
                 lr: float = 1e-4, pad: int = 4, aux_weight: float = 0.0, object_frames=None,
-                object_weight: float = 0.0, object_batch: int = 8, progress=None, progress_every: int = 100):
+                object_weight: float = 0.0, object_batch: int = 8, progress=None, progress_every: int = 100,
+                encoder_params=None):
     """BC on demos: pixels uint8[N, T+1, H, W, C], actions [N, T, A] -> (params, losses [steps]).
 
     Pairs (o_t, a_t) for t < T are sampled uniformly; a pure scan, vmappable over rng.
@@ -150,6 +154,8 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
     `jax.debug.callback`: host side, values unchanged) after every `progress_every` steps;
     the step is unbatched, so under vmap the pinned JAX calls it once per step (a printer
     should still tolerate one call per batch element).
+    `encoder_params` (the encoder's subtree, e.g. `fish_jax.encoder_weights.load_encoder_params`):
+    the encoder starts from them and stays frozen; BC trains the heads only.
     """
     if aux_weight > 0 and not model.remaining_head:
         raise ValueError("aux_weight > 0 needs a BCPolicy with remaining_head=True")
@@ -163,6 +169,10 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
     rem = remaining_motion(actions).reshape(n * t, a)
     k_init, k_loop = jax.random.split(rng)
     state = bc_init(k_init, model, obs.shape[1:], lr)
+    frozen = encoder_params is not None
+    if frozen:
+        params = {**state.params, "params": {**state.params["params"], "encoder": encoder_params}}
+        state = state._replace(params=params)
     if steps == 0:  # the initial (untrained) parameters, without building the update
         return state.params, jnp.zeros((0,))
 
@@ -175,7 +185,7 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
             o_idx = jax.random.randint(jax.random.fold_in(k1, 1), (object_batch,), 0, object_frames.shape[0])
             o_obs, o_px = object_frames[o_idx], object_pixels[o_idx]
         s, loss = bc_update(s, model, obs[idx], acts[idx], k2, lr, pad, rem[idx], aux_weight,
-                            o_obs, o_px, object_weight)
+                            o_obs, o_px, object_weight, frozen)
         if progress is not None:
             jax.lax.cond((i + 1) % progress_every == 0, lambda: jax.debug.callback(progress, i + 1), lambda: None)
         return s, loss

@@ -32,6 +32,7 @@ from fish_jax import base as base_lib
 from fish_jax import ddpg
 from fish_jax.bc import BCPolicy, pretrain_bc
 from fish_jax.encoder import HEADS, encoder_feature_dim
+from fish_jax.encoder_weights import load_encoder_params
 from fish_jax.object_location import first_frame_object_keypoints, keypoint_pixel
 from fish_jax.ot import COSTS, auto_reward_scale, ot_rewards
 from fish_jax.relational import (KeypointRoles, keypoint_roles, relational_features, robot_offsets, robot_offsets_scale,
@@ -168,7 +169,7 @@ class TrainConfig:
     # episodes, after every env step that completes `frames_per_update` frames (with
     # P = 1 this is the authors' schedule: an update every 2 steps inside the episode).
     schedule: str = struct.field(pytree_node=False, default="rounds")
-    eval_every: int = struct.field(pytree_node=False, default=1)  # rounds
+    eval_every: int = struct.field(pytree_node=False, default=1)  # rounds; 0: only the final evaluation
     bc_steps: int = struct.field(pytree_node=False, default=1000)
     bc_batch: int = struct.field(pytree_node=False, default=32)  # the CLI default too
     knn_k: int = struct.field(pytree_node=False, default=5)
@@ -184,6 +185,9 @@ class TrainConfig:
     # how many placements' first frames (reset, no action) it reads, beside the demos'.
     bc_object_weight: float = struct.field(pytree_node=False, default=0.0)
     bc_object_frames: int = struct.field(pytree_node=False, default=32)
+    # A .npz of user-supplied encoder weights (fish_jax.encoder_weights) in place of BC's
+    # encoder, frozen in phase 1 (the paper's pretrained encoders; None: BC trains its own).
+    encoder_weights: str | None = struct.field(pytree_node=False, default=None)
     reward_scale_target: float = 10.0
     ddpg: ddpg.DDPGConfig = ddpg.DDPGConfig()
 
@@ -331,6 +335,17 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         placements = env_fns.sample_placements(jax.random.fold_in(rng, 2), config.bc_object_frames)
         return jnp.concatenate([demo_pixels[:, 0], first_frames(placements)])
 
+    encoder_params = None
+    if config.encoder_weights is not None:
+        if identity:
+            raise ConfigError("encoder_weights replaces BC's encoder: it has no meaning with encoder='identity'")
+        like = jax.eval_shape(lambda: model.init(jax.random.PRNGKey(0), demo_pixels[0, :1],
+                                                 method=BCPolicy.all_heads))["params"]["encoder"]
+        try:
+            encoder_params = load_encoder_params(config.encoder_weights, like)
+        except ValueError as e:
+            raise ConfigError(str(e)) from None
+
     def pretrain(rng, progress=None):
         if identity:
             return {}, jnp.zeros((0,))
@@ -338,7 +353,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         return pretrain_bc(rng, model, demo_pixels, demo_actions, steps=config.bc_steps,
                            batch_size=config.bc_batch, lr=config.bc_lr, pad=config.bc_pad,
                            aux_weight=config.bc_aux_weight, object_frames=frames,
-                           object_weight=config.bc_object_weight, progress=progress)
+                           object_weight=config.bc_object_weight, progress=progress,
+                           encoder_params=encoder_params)
 
     def encode(bc_params, pixels):
         if identity:
@@ -552,9 +568,10 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         returns = rewards.sum(-1)
         frames = c.frames + P * T
         updates = c.updates + updates_allowed(r)
-        ev = jax.lax.cond((r + 1) % config.eval_every == 0, lambda: evaluate(ctx, agent.actor, eval_placements),
-                          lambda: jax.tree.map(lambda x: jnp.full_like(x, jnp.nan),
-                                               jax.eval_shape(evaluate, ctx, agent.actor, eval_placements)))
+        skipped = lambda: jax.tree.map(lambda x: jnp.full_like(x, jnp.nan),
+                                       jax.eval_shape(evaluate, ctx, agent.actor, eval_placements))
+        ev = skipped() if config.eval_every == 0 else jax.lax.cond(  # 0: no evaluation in the rounds' program
+            (r + 1) % config.eval_every == 0, lambda: evaluate(ctx, agent.actor, eval_placements), skipped)
         metrics = {"frames": frames,
                    "updates": updates, "episode_return": returns.mean(),
                    "reward_scale": scale, "train_success": ep["success"].mean(),

@@ -203,6 +203,9 @@ def test_bad_input(tmp_path, capsys, cache, full_run):
     junk.write_text("not a zip")
     err = _fails(TINY + ["--out", out, "--demos", str(junk)], capsys, "not a readable")
     assert len(err.strip().splitlines()) == 1
+    err = _fails(TINY + ["--out", out, "--cache-dir", cache, "--encoder-weights", str(junk)], capsys,
+                 "encoder weights")
+    assert len(err.strip().splitlines()) == 1 and "not a readable .npz" in err
     assert not os.path.exists(out)
 
 
@@ -495,11 +498,11 @@ def test_tables_list_every_cell_and_bad_flags(tmp_path, cache, capsys):
     from experiments import tables
     tables.main(["--list", "--tasks", "peg_in_cup", "--runs", str(tmp_path), "--cache-dir", cache])
     lines = capsys.readouterr().out.splitlines()
-    # 6 + 3 + 2 + 4 + 3 rows; semi-guided is guided on peg-in-cup: the same folder
-    assert len(lines) == 18 and sum("cannot run" in l for l in lines) == 4
+    # 6 + 3 + 2 + 4 + 4 + 3 rows; semi-guided is guided on peg-in-cup: the same folder
+    assert len(lines) == 22 and sum("cannot run" in l for l in lines) == 7
     fish = os.path.join(str(tmp_path), "peg_in_cup", "fish")
     assert [l.split()[0] for l in lines if l.endswith(fish)] == ["methods", "guidance", "guidance", "offset_reg",
-                                                                  "base", "encoder"]
+                                                                  "base", "pretrained", "encoder"]
     for bad, msg in ((["--tables", "nope"], "--tables: unknown nope; valid: methods"),
                      (["--tasks", "nope"], "--tasks: unknown nope; valid: peg_in_cup")):
         with pytest.raises(SystemExit):
