@@ -70,7 +70,7 @@ class OverrideError(ValueError):
 _POSITIVE = (lambda v: v > 0, "> 0")
 _NON_NEGATIVE = (lambda v: v >= 0, ">= 0")
 _CHECKS = {
-    "frames": _POSITIVE, "parallel_envs": _POSITIVE, "frames_per_update": _POSITIVE, "eval_every": _POSITIVE,
+    "frames": _POSITIVE, "parallel_envs": _POSITIVE, "frames_per_update": _POSITIVE, "eval_every": _NON_NEGATIVE,
     "seed_frames": _NON_NEGATIVE, "bc_steps": _NON_NEGATIVE, "bc_batch": _POSITIVE, "knn_k": _POSITIVE,
     "bc_pad": _NON_NEGATIVE, "bc_lr": _POSITIVE, "bc_aux_weight": _NON_NEGATIVE, "reward_scale_target": _POSITIVE,
     "feature_dim": _POSITIVE, "bc_object_weight": _NON_NEGATIVE, "bc_object_frames": (lambda v: v >= 3, ">= 3"),

@@ -1,24 +1,36 @@
-"""`python -m experiments.benchmarks.bench --quick` runs every benchmark at a small size, so the harness cannot rot."""
+"""`python -m experiments.benchmarks.bench --quick` runs every benchmark at a small size, so the harness cannot
+rot: the default suite runs the sections that compile little, `make test-all` the seeds and devices sections
+(their programs cost minutes to compile cold; docs/test-suite.md)."""
 import json
+
+import pytest
 
 
 def test_bench_quick(tmp_path):
     from experiments.benchmarks.bench import main
-    res = main(["--quick", "--out", str(tmp_path)])
-    for name in ("render", "env", "env_key_insertion", "ot", "encoder", "seeds", "devices", "round"):
+    names = ("render", "env", "env_key_insertion", "ot", "encoder", "round")
+    res = main(["--quick", "--out", str(tmp_path), "--only", ",".join(names)])
+    for name in names:
         assert name in res
     assert (tmp_path / "BENCHMARKS_quick.md").read_text().startswith("# Benchmarks")
     data = json.loads((tmp_path / "benchmarks_quick.json").read_text())
     assert data["ot"]["by_T"]["25"]["jax_ms_per_pair"]["median"] > 0
     assert all(v["median"] > 0 for v in data["render"]["jax_ms_per_frame"].values())
-    assert data["seeds"]["by_S"]["2"]["vmapped_s"]["median"] > 0
-    assert data["seeds"]["by_S"]["2"]["two_groups_on_threads_s"]["median"] > 0
     assert all(v["median"] > 0 for v in data["round"]["ms"].values())
-    assert data["devices"]["phase1"]["two_devices_s"]["median"] > 0 or data["devices"]["cores"] < 2
     assert data["ot"]["by_T"]["25"]["ott_solver_ms_per_pair"]["median"] > 0
     roof = data["encoder"]["roofline"]
     assert roof["peak_gflops"]["peak"] > 0 and 0 < roof["jax_fast"]["fwd_bwd"]["of_peak"]
     assert "### Roofline" in (tmp_path / "BENCHMARKS_quick.md").read_text()
+
+
+@pytest.mark.slow
+def test_bench_quick_seeds_and_devices(tmp_path):
+    from experiments.benchmarks.bench import main
+    main(["--quick", "--out", str(tmp_path), "--only", "seeds,devices"])
+    data = json.loads((tmp_path / "benchmarks_quick.json").read_text())
+    assert data["seeds"]["by_S"]["2"]["vmapped_s"]["median"] > 0
+    assert data["seeds"]["by_S"]["2"]["two_groups_on_threads_s"]["median"] > 0
+    assert data["devices"]["phase1"]["two_devices_s"]["median"] > 0 or data["devices"]["cores"] < 2
 
 
 def test_goal_status_and_kept_notes():

@@ -18,10 +18,14 @@ def test_default_recipe_ignores_the_privileged_functions(peg_env, peg_demos):
     cfg = make_config("fish", TaskFacts(), TINY)
     assert "state_features" not in EnvFns._fields
     fns = common.env_fns(peg_env)
-    garbage = fns._replace(dense_reward=lambda s: jnp.full((), jnp.nan))
     demos = common.as_train_demos(peg_demos)
-    runs = [jax.jit(make_train(f, demos, cfg).train)(jax.random.PRNGKey(3)) for f in (fns, garbage)]
-    (_, real), (_, fake) = jax.tree.map(np.asarray, runs)
+
+    def train(poisoned):  # one program for both runs: the garbage switched on by a traced flag
+        garbage = lambda s: jnp.where(poisoned, jnp.nan, fns.dense_reward(s))
+        return make_train(fns._replace(dense_reward=garbage), demos, cfg).train(jax.random.PRNGKey(3))
+
+    run = jax.jit(train)
+    (_, real), (_, fake) = (jax.tree.map(np.asarray, run(jnp.asarray(p))) for p in (False, True))
     assert np.isnan(fake["rounds"]["train_final_dense"]).all()  # the garbage did arrive where it is reported
     assert real["rounds"]["updates"][-1] > 0  # updates ran, so the agent's path was exercised
     for name, value in real["rounds"].items():

@@ -21,7 +21,8 @@ ROOT = os.path.join(os.path.dirname(__file__), "..")
 # The tiny run of tests/test_run.py with three seeds (uneven over two devices).
 TINY = ["--seeds", "3", "--frames", "120", "--parallel-envs", "2", "--bc-steps", "5", "--bc-batch", "8",
         "--seed-frames", "40", "--ddpg-hidden", "32", "--ddpg-batch", "16", "--chunk", "1", "--no-media",
-        "--skip-reward-check"]  # the reward check's compile would double the test's time
+        "--skip-reward-check", "--eval-every", "0"]  # the reward check's compile would double the test's time, and
+# the rounds' program compiles without an evaluation inside (the final one stays)
 
 
 def _env(devices=None):
@@ -138,7 +139,8 @@ def test_two_processes_with_gloo_give_the_single_process_metrics(tmp_path):
     assert "success" in outs[1][0] and "success" not in outs[2][0]  # process 1 reports nothing
     m1, h1 = _metrics(single)
     m2, h2 = _metrics(multi)
-    assert m1 == m2 and h1 == h2
+    assert m1 == m2 and json.dumps(h1) == json.dumps(h2)  # as text: the rounds' skipped evaluations are NaN
+    assert all(v != v for row in h1 for v in row["eval_success"]) and len(m1["success_per_seed"]) == 3
     with open(os.path.join(multi, "metrics.json")) as f:
         assert json.load(f)["devices"] == {"count": 2, "processes": 2, "platform": "cpu"}
 
