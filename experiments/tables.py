@@ -373,7 +373,8 @@ def main(argv=None) -> dict:
             run_cell(c, state)
         except SystemExit as e:
             if e.code:
-                print(f"error: the cell {c.out} failed (above); finished cells are kept, rerun to continue",
+                what = "was interrupted" if e.code == 130 else "failed (above)"
+                print(f"[tables] the cell {c.out} {what}; finished cells are kept: the same command continues",
                       file=sys.stderr)
                 sys.exit(e.code)
     results = {k: read_cell(c) for k, c in cells.items() if c is not None}
