@@ -28,7 +28,6 @@ import os
 import re
 import subprocess
 import sys
-import time
 from typing import NamedTuple
 
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.abspath(os.path.join(os.path.dirname(__file__), "..", ".jax_cache")))
@@ -75,7 +74,7 @@ TABLES = {t.key: t for t in (
         Row("ROT", "rot", paper=_paper(.0, .0, .6, .0, .0, .0, .5, .5, .6), missing=NOT_YET),
         Row("RDAC", "rdac", paper=_paper(.0, .0, .0, .0, .0, .0, .4, .0, .0), missing=NOT_YET),
         Row("FISH", "fish", paper=_paper(1., 1., 1., 1., 1., .8, .9, .9, .8)))),
-    Table("guidance", "Offset guidance", "the paper's guidance figure (numbers in a plot only)",
+    Table("guidance", "Offset guidance", "the paper's guidance figure; its numbers are in a plot only",
           ("bagel_flip", "bill_pick", "cube_flip"), (
         Row("guided", "fish", ("guidance=guided",)),
         Row("semi-guided", "fish", ("guidance=semi",)),
@@ -348,7 +347,6 @@ def main(argv=None) -> dict:
         p.error(f"--tasks: unknown {', '.join(bad) or '(none given)'}; valid: {', '.join(envs.TASKS)}")
     seeds = "2" if args.quick and args.seeds == "5" else args.seeds
     cache_dir = args.cache_dir or common.DEFAULT_CACHE
-    t_start = time.time()
     try:
         cells = plan(keys, tasks, seeds, args.runs, cache_dir, args.quick, args.devices)
     except SystemExit as e:  # experiments.run refused a cell's flags (its message is printed)
@@ -382,16 +380,16 @@ def main(argv=None) -> dict:
     os.makedirs(args.out, exist_ok=True)
     n_seeds = len(next(iter(results.values()))["per_seed"]) if results else 0
     cell_seconds = {c.out: read_cell(c)["seconds"] or 0 for c, _ in todo.values()}
-    header = (f"Made by `python -m experiments.tables {' '.join(argv if argv is not None else sys.argv[1:])}`"
+    command = " ".join(["python -m experiments.tables"] + list(argv if argv is not None else sys.argv[1:]))
+    header = (f"Made by `{command}`"
               f" on {datetime.date.today().isoformat()}, commit {_commit()}, {common.machine().get('cpu', '')}."
               f"{' **--quick: tiny runs, the numbers mean nothing.**' if args.quick else ''}\n\n"
               f"Each cell: the mean success over {n_seeds} seeds (each seed's success over the task's "
               f"fixed evaluation placements) with its 95% bootstrap interval, and in brackets the paper's number "
               f"(10 trials on the robot, 5 on the Stretch). Per row, over tasks x seeds: the mean and the "
               f"interquartile mean (IQM) with stratified-bootstrap 95% intervals. Cells with equal configs are one "
-              f"run. The runs' wall time, phase 1 included where it was not cached: "
-              f"{sum(cell_seconds.values()) / 60:.1f} min over {len(cell_seconds)} run(s); this invocation "
-              f"{(time.time() - t_start) / 60:.1f} min.")
+              f"run, read from its folder (its config.json and metrics.json say how it was made). The runs' wall time, phase 1 included where it was not cached: "
+              f"{sum(cell_seconds.values()) / 60:.1f} min over {len(cell_seconds)} run(s).")
     with open(os.path.join(args.out, "TABLES.md"), "w") as f:
         f.write(markdown(summary, header) + "\n")
     write_csv(summary, os.path.join(args.out, "tables.csv"))
