@@ -102,6 +102,8 @@ TABLES = {t.key: t for t in (
         Row("fixed, with the base action (FISH)", "fish", (), paper={"bagel_flip": .9, "bill_pick": .8}))),
 )}
 
+ROW_METHODS = tuple(dict.fromkeys(r.method for t in TABLES.values() for r in t.rows))
+
 # --quick: the tiny run of the test suite (tests/test_run.py), 2 seeds.
 QUICK = ("frames=120", "parallel_envs=2", "bc_steps=5", "bc_batch=8", "seed_frames=40", "ddpg.hidden=32",
          "ddpg.batch_size=16")
@@ -149,9 +151,11 @@ def _run_argv(row: Row, task: str, seeds: str, cache_dir: str, quick: bool, devi
     return argv + ([] if devices is None else ["--devices", str(devices)])
 
 
-def plan(tables, tasks, seeds: str, runs_dir: str, cache_dir: str, quick: bool = False, devices=None):
+def plan(tables, tasks, seeds: str, runs_dir: str, cache_dir: str, quick: bool = False, devices=None,
+         methods=None):
     """The cells of `tables` (keys of TABLES) on `tasks`, as {(table, row label, task): Cell or
-    None for a row that cannot run}; cells with equal configs share the first one's folder."""
+    None for a row that cannot run or whose method is not in `methods` (None: all)}; cells
+    with equal configs share the first one's folder."""
     import envs
     from experiments import common, run
     from experiments.pipeline import build_config, config_record
@@ -160,7 +164,7 @@ def plan(tables, tasks, seeds: str, runs_dir: str, cache_dir: str, quick: bool =
         table = TABLES[key]
         for task in table_tasks(table, tasks):
             for row in table.rows:
-                if row.missing:
+                if row.missing or (methods is not None and row.method not in methods):
                     cells[(key, row.label, task)] = None
                     continue
                 if task not in made:
@@ -320,6 +324,8 @@ def main(argv=None) -> dict:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--tables", default=",".join(TABLES), help="comma list of: %(default)s")
     p.add_argument("--tasks", default=None, help="comma list of tasks (default: every task that exists)")
+    p.add_argument("--methods", default=None, help=f"comma list of the rows' methods to run (default: all; "
+                                                   f"of {', '.join(ROW_METHODS)})")
     p.add_argument("--seeds", default="5", help="as experiments.run's --seeds (default: %(default)s)")
     p.add_argument("--out", default=os.path.join("results", "tables"), help="TABLES.md, tables.csv and the charts "
                                                                            "(default: %(default)s)")
@@ -345,10 +351,14 @@ def main(argv=None) -> dict:
     bad = [t for t in tasks if t not in envs.TASKS]
     if bad or not tasks:
         p.error(f"--tasks: unknown {', '.join(bad) or '(none given)'}; valid: {', '.join(envs.TASKS)}")
+    methods = None if args.methods is None else tuple(m for m in args.methods.split(",") if m)
+    bad = [m for m in methods or () if m not in ROW_METHODS]
+    if bad or methods == ():
+        p.error(f"--methods: unknown {', '.join(bad) or '(none given)'}; valid: {', '.join(ROW_METHODS)}")
     seeds = "2" if args.quick and args.seeds == "5" else args.seeds
     cache_dir = args.cache_dir or common.DEFAULT_CACHE
     try:
-        cells = plan(keys, tasks, seeds, args.runs, cache_dir, args.quick, args.devices)
+        cells = plan(keys, tasks, seeds, args.runs, cache_dir, args.quick, args.devices, methods)
     except SystemExit as e:  # experiments.run refused a cell's flags (its message is printed)
         sys.exit(e.code)
     todo = {}
@@ -356,8 +366,9 @@ def main(argv=None) -> dict:
         todo[c.out] = (c, cell_state(c))
     if args.list:
         for (key, label, task), c in cells.items():
-            state = "cannot run: " + TABLES[key].rows[[r.label for r in TABLES[key].rows].index(label)].missing \
-                if c is None else f"{todo[c.out][1]:8s} {c.out}"
+            missing = next(r.missing for r in TABLES[key].rows if r.label == label)
+            state = (f"cannot run: {missing}" if missing else "not run (--methods)") if c is None \
+                else f"{todo[c.out][1]:8s} {c.out}"
             print(f"{key:11s} {label:40s} {task:20s} {state}")
         return {}
     runs = [(c, s) for c, s in todo.values() if s != "done"]

@@ -458,40 +458,41 @@ def test_compare_on_two_tiny_runs(full_run, tmp_path, cache, capsys):
 
 
 def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_path, cache, capsys):
-    """`experiments.tables --quick` on the methods table (peg-in-cup, the tiny runs' config,
-    so FISH's and open-loop's programs are the ones compiled above): each cell's number is its
-    run's metrics.json, the rows that cannot run say so beside the paper's number, a second
-    call runs nothing, and a cell made with another config is run again."""
+    """`experiments.tables --quick` on the methods table (peg-in-cup, the tiny runs' config;
+    FISH and open-loop only, whose programs the tests above compiled): each cell's number is
+    its run's metrics.json, the rows that do not run say so beside the paper's number, a
+    second call runs nothing, and a cell made with another config is run again."""
     import csv
     from experiments import tables
     runs, out = str(tmp_path / "runs"), str(tmp_path / "out")
-    argv = ["--quick", "--tables", "methods", "--tasks", "peg_in_cup", "--runs", runs, "--out", out,
-            "--cache-dir", cache]
+    argv = ["--quick", "--tables", "methods", "--tasks", "peg_in_cup", "--methods", "fish,openloop", "--runs", runs,
+            "--out", out, "--cache-dir", cache]
     summary = tables.main(argv)
     rows = {r["label"]: r for r in summary["methods"]["rows"]}
-    for label, method in (("open-loop", "openloop"), ("VINN (BC encoder)", "vinn"), ("BC", "bc"), ("FISH", "fish")):
+    for label, method in (("open-loop", "openloop"), ("FISH", "fish")):
         with open(os.path.join(runs, "peg_in_cup", method, "metrics.json")) as f:
             m = json.load(f)
         cell = rows[label]["cells"]["peg_in_cup"]
         assert cell["per_seed"] == m["success_per_seed"] and cell["mean"] == m["success_mean"]
-    assert rows["ROT"]["cells"]["peg_in_cup"] is None
+    assert rows["ROT"]["cells"]["peg_in_cup"] is None and rows["BC"]["cells"]["peg_in_cup"] is None
     text = open(os.path.join(out, "TABLES.md")).read()
     assert "## Success by method (the paper's Table I)" in text and "| ROT | not implemented yet [0.5] |" in text
+    assert "| BC | not run [0.5] |" in text
     assert os.path.getsize(os.path.join(out, "table_methods.png")) > 0
     with open(os.path.join(out, "tables.csv")) as f:
         assert len(list(csv.DictReader(f))) == 6
     capsys.readouterr()
-    bc_metrics = os.path.join(runs, "peg_in_cup", "bc", "metrics.json")
-    stamp = os.path.getmtime(bc_metrics)
+    metrics = os.path.join(runs, "peg_in_cup", "openloop", "metrics.json")
+    stamp = os.path.getmtime(metrics)
     tables.main(argv)
-    assert "4 run(s) for 6 cell(s): 4 done, 0 to run" in capsys.readouterr().err
-    with open(os.path.join(runs, "peg_in_cup", "bc", "config.json")) as f:
+    assert "2 run(s) for 6 cell(s): 2 done, 0 to run" in capsys.readouterr().err
+    with open(os.path.join(runs, "peg_in_cup", "openloop", "config.json")) as f:
         record = json.load(f)
     record["knn_k"] = 3  # as if made by another config
-    with open(os.path.join(runs, "peg_in_cup", "bc", "config.json"), "w") as f:
+    with open(os.path.join(runs, "peg_in_cup", "openloop", "config.json"), "w") as f:
         json.dump(record, f)
     tables.main(argv)
-    assert "3 done, 1 to run" in capsys.readouterr().err and os.path.getmtime(bc_metrics) > stamp
+    assert "1 done, 1 to run" in capsys.readouterr().err and os.path.getmtime(metrics) > stamp
 
 
 def test_tables_list_every_cell_and_bad_flags(tmp_path, cache, capsys):
@@ -504,7 +505,8 @@ def test_tables_list_every_cell_and_bad_flags(tmp_path, cache, capsys):
     assert [l.split()[0] for l in lines if l.endswith(fish)] == ["methods", "guidance", "guidance", "offset_reg",
                                                                   "base", "pretrained", "encoder"]
     for bad, msg in ((["--tables", "nope"], "--tables: unknown nope; valid: methods"),
-                     (["--tasks", "nope"], "--tasks: unknown nope; valid: peg_in_cup")):
+                     (["--tasks", "nope"], "--tasks: unknown nope; valid: peg_in_cup"),
+                     (["--methods", "nope"], "--methods: unknown nope; valid: openloop")):
         with pytest.raises(SystemExit):
             tables.main(bad + ["--list"])
         assert msg in capsys.readouterr().err
