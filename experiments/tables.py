@@ -167,15 +167,16 @@ def plan(tables, tasks, seeds: str, runs_dir: str, cache_dir: str, quick: bool =
                 if row.missing or (methods is not None and row.method not in methods):
                     cells[(key, row.label, task)] = None
                     continue
-                if task not in made:
-                    made[task] = envs.make(task)
-                env = made[task]
+                if task not in made:  # the env and its demos, once per task
+                    env = envs.make(task)
+                    made[task] = env, common.get_demos(env, None, cache_dir)
+                env, demos = made[task]
                 row = row._replace(overrides=_same_guidance_as_guided(row.overrides, env))
                 argv = _run_argv(row, task, seeds, cache_dir, quick, devices)
                 out = os.path.join(runs_dir, task, _slug(row))
                 args = run.parse_args(argv + ["--out", out])
                 cfg = build_config(args, env).for_env(common.env_fns(env))
-                record = config_record(args, cfg, common.get_demos(env, None, cache_dir))
+                record = config_record(args, cfg, demos)
                 out = by_record.setdefault(json.dumps(record, sort_keys=True), out)
                 cells[(key, row.label, task)] = Cell(key, row, task, tuple(argv), out, record)
     return cells
@@ -390,7 +391,7 @@ def main(argv=None) -> dict:
     summary = summarize(cells, results)
     os.makedirs(args.out, exist_ok=True)
     n_seeds = len(next(iter(results.values()))["per_seed"]) if results else 0
-    cell_seconds = {c.out: read_cell(c)["seconds"] or 0 for c, _ in todo.values()}
+    cell_seconds = {cells[k].out: r["seconds"] or 0 for k, r in results.items()}  # a shared run once
     command = " ".join(["python -m experiments.tables"] + list(argv if argv is not None else sys.argv[1:]))
     header = (f"Made by `{command}`"
               f" on {datetime.date.today().isoformat()}, commit {_commit()}, {common.machine().get('cpu', '')}."
