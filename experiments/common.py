@@ -93,9 +93,11 @@ def _checkpointer():
 
 
 def save_tree(path: str, tree, meta: dict | None = None) -> None:
-    """Save a pytree's leaves with orbax (atomically: written beside, then renamed)."""
+    """Save a pytree's leaves with orbax (atomically: written beside, then renamed).  Orbax
+    refuses empty arrays: an empty leaf is stored as its shape, and `load_tree` makes it again."""
     path = os.path.abspath(path)
-    leaves = {f"leaf_{i:04d}": np.asarray(x) for i, x in enumerate(jax.tree.leaves(tree))}
+    leaves = {f"leaf_{i:04d}": np.asarray(x) if np.size(x) else np.asarray(np.shape(x), np.int64)
+              for i, x in enumerate(jax.tree.leaves(tree))}
     tmp = path + ".tmp"
     if os.path.exists(tmp):
         shutil.rmtree(tmp)
@@ -129,6 +131,8 @@ def load_tree(path: str, like, check_meta=None):
     leaves = []
     for i, r in enumerate(ref):
         x = np.asarray(raw[f"leaf_{i:04d}"])
+        if np.size(r) == 0 and x.shape == (len(np.shape(r)),) and tuple(x) == tuple(np.shape(r)):
+            x = np.zeros(np.shape(r))  # an empty leaf, stored as its shape
         if x.shape != tuple(np.shape(r)):
             raise CheckpointError(f"checkpoint {path}: array {i} has shape {x.shape}, this run expects {np.shape(r)}")
         leaves.append(jnp.asarray(x, dtype=r.dtype))

@@ -23,7 +23,7 @@ from experiments.diagnostics.state import state_overrides
 from fish_jax.encoder_weights import weights_digest
 from fish_jax.recipes import make_config
 from fish_jax.sharding import over_seeds, pad_seeds, padded_count, put_seeds, seed_sharding, to_host
-from fish_jax.train import TrainConfig, make_train
+from fish_jax.train import ONLINE_METHODS, TrainConfig, make_train, method_overrides
 
 # Compiled programs kept for the life of the process, keyed by everything that shapes
 # them: a later run in the same process (a resume, a notebook, the test suite) skips
@@ -148,8 +148,9 @@ def build_config(args, env) -> TrainConfig:
     given = {o.split("=", 1)[0] for o in overrides}
     if "ot_dims" in given and "ot_features" not in given:  # dims select from z
         overrides = ["ot_features=z"] + overrides
-    cfg = make_config(args.recipe, common.task_facts(env), overrides)
-    return cfg.replace(method="fish" if args.method == "reward-check" else args.method)
+    method = "fish" if args.method == "reward-check" else args.method
+    cfg = make_config(args.recipe, common.task_facts(env), method_overrides(method) + overrides)
+    return cfg.replace(method=method)
 
 
 # TrainConfig fields removed from the code, each at the value that ran what remains: in
@@ -216,8 +217,9 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir, mesh=None):
                     trained[i] = jax.tree.map(lambda x: x[j], (params, losses))
                     if devices.is_primary():
                         common.save_tree(paths[i], trained[i], {"seed": seeds[i], "bc_steps": cfg.bc_steps})
-        _progress(f"phase 1: done in {time.time() - t0:.0f} s, final BC loss "
-                  f"{np.stack([trained[i][1] for i in missing])[:, -50:].mean():.5f}\n")
+        final_loss = (f", final BC loss {np.stack([trained[i][1] for i in missing])[:, -50:].mean():.5f}"
+                      if cfg.bc_steps else " (no BC steps: the initial parameters)")
+        _progress(f"phase 1: done in {time.time() - t0:.0f} s{final_loss}\n")
     loaded = [trained[i][0] if i in trained else common.load_tree(p, like)[0][0] for i, p in enumerate(paths)]
     return jax.tree.map(lambda *x: np.stack([np.asarray(v) for v in x]), *loaded)
 
@@ -300,9 +302,10 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
     rounds_of = lambda n: over_seeds(lambda c, x, start: jax.vmap(lambda c, x: program.rounds(c, x, n, start))(c, x),
                                      mesh, (0, 0, None))
     placements = env.eval_placements if eval_placements is None else eval_placements
-    fish = cfg.method == "fish"
+    online = cfg.method in ONLINE_METHODS  # the evaluation reads the learned actor
+    reward_name = "discriminator" if cfg.method == "rdac" else cfg.reward
     final_eval = over_seeds(jax.vmap(lambda c, a: program.evaluate(c, a, jnp.asarray(placements), not state_obs),
-                                     in_axes=(0, 0 if fish else None)), mesh, (0, 0 if fish else None))
+                                     in_axes=(0, 0 if online else None)), mesh, (0, 0 if online else None))
     eval_tag = "final_eval" + hashlib.sha1(np.asarray(placements, np.float32).tobytes()).hexdigest()
     ckpt_dir = os.path.join(out, "checkpoints")
     latest = os.path.join(ckpt_dir, "latest")
@@ -315,7 +318,7 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
         chunks = {min(args.chunk, cfg.rounds), cfg.rounds % args.chunk} - {0}
         compile_ahead([(key, "init", init, (k_rl, bc_params))]
                       + [(key, f"rounds{n}", rounds_of(n), (carry_like, ctx_like, jnp.int32(0))) for n in sorted(chunks)]
-                      + [(key, eval_tag, final_eval, (ctx_like, carry_like.agent.actor if fish else None))])
+                      + [(key, eval_tag, final_eval, (ctx_like, carry_like.agent.actor if online else None))])
 
     rc_summary = {"pairwise_accuracy_mean": None, "spearman_mean": None}
     rc_path = os.path.join(out, "reward_check.json")
@@ -374,7 +377,7 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
         h = history[-1]
         ev = np.nanmean(h["eval_success"]) if not np.all(np.isnan(h["eval_success"])) else float("nan")
         _progress(f"phase 2: frames {int(h['frames'][0])}/{cfg.rounds * cfg.episode_frames}  "
-                  f"{cfg.reward} return {np.mean(h['episode_return']):.3f}  offset {np.mean(h['mean_abs_offset']):.3f}  "
+                  f"{reward_name} return {np.mean(h['episode_return']):.3f}  offset {np.mean(h['mean_abs_offset']):.3f}  "
                   f"eval success {ev:.2f}  [{time.time() - t0:.0f} s]")
     timing["online"] = time.time() - t0 - compile_time
     timing["online_compile"] = compile_time
@@ -386,13 +389,13 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
 
     # Final deterministic evaluation, all placements in parallel, every seed.
     t0 = time.time()
-    actor = carry.agent.actor if fish else None
+    actor = carry.agent.actor if online else None
     ev = unpad(compiled(key, eval_tag, final_eval, ctx, actor)(ctx, actor))
     timing["final_eval"] = time.time() - t0
     timing["total"] = time.time() - t_start
     per_seed = ev["success"].mean(1)
     mean, lo, hi = common.bootstrap_ci(per_seed)
-    results = {"task": args.task, "method": args.method, "recipe": args.recipe, "reward": cfg.reward, "seeds": seeds,
+    results = {"task": args.task, "method": args.method, "recipe": args.recipe, "reward": reward_name, "seeds": seeds,
                "eval_placements": "fixed" if eval_placements is None else os.path.abspath(args.eval_placements),
                "n_placements": int(len(placements)),
                "success_per_seed": per_seed.tolist(), "success_mean": mean, "success_ci95": [lo, hi],

@@ -1,4 +1,4 @@
-"""`python -m experiments.run`: FISH and its base policies on the simulated tasks.
+"""`python -m experiments.run`: FISH, its base policies and the paper's baselines on the simulated tasks.
 
 With no flags: FISH on peg-in-cup, 5 seeds, 2000 online frames each, outputs in
 runs/peg_in_cup-fish.  See --help for the flags.
@@ -17,6 +17,9 @@ METHODS = {"fish": "FISH: base policy + residual learned online with OT rewards 
            "openloop": "base only: replay the demo whose first frame is nearest in encoder space",
            "vinn": "base only: kNN with locally weighted regression on the BC encoder's features",
            "bc": "base only: the BC policy of phase 1",
+           "rot": "ROT: the BC policy (encoder too) fine-tuned online by DDPG with the OT reward, soft Q-filter",
+           "rdac": "RDAC: ROT's agent with a DAC discriminator's reward instead of OT",
+           "irl": "IRL from scratch: ROT's agent from BC's random initialisation, no BC term",
            "reward-check": "does the OT reward rank successful rollouts above failed ones? (no training)"}
 
 # Named flags that set one config field each (shortcuts for --set FIELD=VALUE).

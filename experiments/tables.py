@@ -71,8 +71,8 @@ TABLES = {t.key: t for t in (
         Row("open-loop", "openloop", paper=_paper(.2, .2, .2, .1, .0, .2, .1, .1, .3)),
         Row("VINN (BC encoder)", "vinn", paper=_paper(.2, .2, .2, .1, .0, .1, .3, .3, .3)),
         Row("BC", "bc", paper=_paper(.2, .0, .0, .0, .0, .0, .5, .3, .3)),
-        Row("ROT", "rot", paper=_paper(.0, .0, .6, .0, .0, .0, .5, .5, .6), missing=NOT_YET),
-        Row("RDAC", "rdac", paper=_paper(.0, .0, .0, .0, .0, .0, .4, .0, .0), missing=NOT_YET),
+        Row("ROT", "rot", paper=_paper(.0, .0, .6, .0, .0, .0, .5, .5, .6)),
+        Row("RDAC", "rdac", paper=_paper(.0, .0, .0, .0, .0, .0, .4, .0, .0)),
         Row("FISH", "fish", paper=_paper(1., 1., 1., 1., 1., .8, .9, .9, .8)))),
     Table("guidance", "Offset guidance", "the paper's guidance figure; its numbers are in a plot only",
           ("bagel_flip", "bill_pick", "cube_flip"), (
@@ -84,7 +84,7 @@ TABLES = {t.key: t for t in (
         Row("with (weight 0.03)", "fish", ("ddpg.offset_reg=0.03",), paper={"bagel_flip": .4, "bill_pick": .4}),
         Row("without (FISH)", "fish", (), paper={"bagel_flip": .9, "bill_pick": .8}))),
     Table("base", "FISH's base policy", "the paper's Table III", ("bagel_flip", "bill_pick"), (
-        Row("IRL from scratch", "irl", paper={"bagel_flip": .0, "bill_pick": .0}, missing=NOT_YET),
+        Row("IRL from scratch", "irl", paper={"bagel_flip": .0, "bill_pick": .0}),
         Row("open-loop", "fish", ("base=openloop",), paper={"bagel_flip": .1, "bill_pick": .8}),
         Row("BC", "fish", ("base=bc",), paper={"bagel_flip": .7, "bill_pick": .0}),
         Row("VINN (BC encoder)", "fish", ("base=vinn",), paper={"bagel_flip": .9, "bill_pick": .0}))),

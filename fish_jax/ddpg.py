@@ -115,13 +115,14 @@ def _scale_by_adam(b1: float = 0.9, b2: float = 0.999, eps: float = 1e-8) -> opt
     return optax.GradientTransformation(optax.scale_by_adam(b1, b2, eps).init, update)
 
 
-def _adam(lr) -> optax.GradientTransformation:
+def adam(lr) -> optax.GradientTransformation:
+    """Adam at learning rate `lr`, bitwise the same on any number of devices (`_scale_by_adam`)."""
     return optax.chain(_scale_by_adam(), optax.scale_by_learning_rate(lr))
 
 
 def _optimizers(config: DDPGConfig):
     # learning rates are traced leaves, so a sweep over them can be a vmap
-    return _adam(config.actor_lr), _adam(config.critic_lr)
+    return adam(config.actor_lr), adam(config.critic_lr)
 
 
 def agent_init(rng, config: DDPGConfig, feat_dim: int, action_dim: int) -> AgentState:

@@ -81,6 +81,8 @@ _CHECKS = {
     "ddpg.actor_delay": _POSITIVE, "ddpg.hidden": _POSITIVE, "ddpg.n_step": _POSITIVE,
     "ddpg.batch_size": _POSITIVE, "ddpg.actor_tile": _POSITIVE, "ddpg.critic_tile": _POSITIVE,
     "ddpg.actor_out_init": _POSITIVE, "ddpg.offset_reg": _NON_NEGATIVE,
+    "rot_batch": _POSITIVE, "rot_std": _NON_NEGATIVE, "rot_std_clip": _NON_NEGATIVE, "rot_bc_weight": _NON_NEGATIVE,
+    "disc_penalty": _NON_NEGATIVE,
 }
 
 

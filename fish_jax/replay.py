@@ -8,7 +8,8 @@ windows along time without knowing where episodes end.
 
 Stored per episode: features z [T+1, D] of frames o_0..o_T, base actions a_b [T+1, A]
 (evaluated at every frame, the last included), residuals a_r [T, A] and rewards r [T]
-(r_t credited to the action at o_t, computed on o_{t+1}).
+(r_t credited to the action at o_t, computed on o_{t+1}); for an agent that trains its
+encoder online (fish_jax.rot), the frames themselves too (uint8 [T+1, H, W, C]).
 """
 from __future__ import annotations
 
@@ -25,6 +26,7 @@ class Replay(NamedTuple):
     reward: jax.Array  # [E, T] unscaled
     insert: jax.Array  # int32 next slot
     size: jax.Array  # int32 episodes stored
+    frames: jax.Array | None = None  # uint8 [E, T+1, H, W, C], or None (features only)
 
 
 class Batch(NamedTuple):
@@ -35,23 +37,32 @@ class Batch(NamedTuple):
     discount: jax.Array  # gamma ** m, m = steps actually summed
     next_z: jax.Array
     next_a_b: jax.Array
+    obs: jax.Array | None = None  # the frames at z and next_z (a replay with frames)
+    next_obs: jax.Array | None = None
 
 
-def replay_init(capacity_episodes: int, episode_length: int, feat_dim: int, action_dim: int) -> Replay:
+def replay_init(capacity_episodes: int, episode_length: int, feat_dim: int, action_dim: int,
+                frame_shape: tuple | None = None) -> Replay:
+    """An empty replay; `frame_shape` (H, W, C) stores each episode's uint8 frames too."""
     e, t = capacity_episodes, episode_length
+    frames = None if frame_shape is None else jnp.zeros((e, t + 1) + tuple(frame_shape), jnp.uint8)
     return Replay(feats=jnp.zeros((e, t + 1, feat_dim)), base=jnp.zeros((e, t + 1, action_dim)),
                   residual=jnp.zeros((e, t, action_dim)), reward=jnp.zeros((e, t)),
-                  insert=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32))
+                  insert=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32), frames=frames)
 
 
-def replay_add(buf: Replay, feats, base, residual, reward) -> Replay:
-    """Add a batch of P whole episodes (leading axis P), overwriting the oldest when full."""
+def replay_add(buf: Replay, feats, base, residual, reward, frames=None) -> Replay:
+    """Add a batch of P whole episodes (leading axis P), overwriting the oldest when full;
+    `frames` [P, T+1, H, W, C] goes with them in a replay made with a frame shape."""
     cap = buf.feats.shape[0]
     p = feats.shape[0]
+    if (frames is None) != (buf.frames is None):
+        raise ValueError("frames must be given exactly when the replay stores them (replay_init's frame_shape)")
     slots = (buf.insert + jnp.arange(p)) % cap
     return Replay(feats=buf.feats.at[slots].set(feats), base=buf.base.at[slots].set(base),
                   residual=buf.residual.at[slots].set(residual), reward=buf.reward.at[slots].set(reward),
-                  insert=(buf.insert + p) % cap, size=jnp.minimum(buf.size + p, cap))
+                  insert=(buf.insert + p) % cap, size=jnp.minimum(buf.size + p, cap),
+                  frames=None if frames is None else buf.frames.at[slots].set(frames))
 
 
 def nstep_window(rewards: jax.Array, t: jax.Array, n: int, gamma: float):
@@ -73,6 +84,8 @@ def replay_sample(buf: Replay, rng: jax.Array, batch_size: int, n: int, gamma: f
     t = jax.random.randint(k2, (batch_size,), 0, big_t)
     ret, disc, m = jax.vmap(lambda e, s: nstep_window(buf.reward[e], s, n, gamma))(ep, t)
     nxt = t + m
+    frames = buf.frames
     return Batch(z=buf.feats[ep, t], a_b=buf.base[ep, t], a_r=buf.residual[ep, t],
                  reward=ret * reward_scale, discount=disc, next_z=buf.feats[ep, nxt],
-                 next_a_b=buf.base[ep, nxt])
+                 next_a_b=buf.base[ep, nxt], obs=None if frames is None else frames[ep, t],
+                 next_obs=None if frames is None else frames[ep, nxt])

@@ -29,7 +29,7 @@ import numpy as np
 from flax import struct
 
 from fish_jax import base as base_lib
-from fish_jax import ddpg
+from fish_jax import ddpg, rot
 from fish_jax.bc import BCPolicy, pretrain_bc
 from fish_jax.encoder import HEADS, encoder_feature_dim
 from fish_jax.encoder_weights import load_encoder_params
@@ -39,7 +39,12 @@ from fish_jax.relational import (KeypointRoles, keypoint_roles, relational_featu
                                  robot_offsets_spread)
 from fish_jax.replay import Replay, replay_add, replay_init, replay_sample
 
-METHODS = ("fish", "openloop", "vinn", "bc")
+METHODS = ("fish", "openloop", "vinn", "bc", "rot", "rdac", "irl")
+# Methods with an online phase: FISH's residual, and ROT's agent (fish_jax.rot) fine-tuning
+# the BC policy with the OT reward (rot), a discriminator's (rdac), or from BC's random
+# initialisation without the BC term (irl: IRL from scratch).
+ONLINE_METHODS = ("fish", "rot", "rdac", "irl")
+ROT_METHODS = ("rot", "rdac", "irl")
 BASES = ("vinn", "openloop", "bc")  # FISH's base policies
 SCHEDULES = ("rounds", "interleaved")
 OT_FEATURES = ("z", "relational")
@@ -190,10 +195,18 @@ class TrainConfig:
     encoder_weights: str | None = struct.field(pytree_node=False, default=None)
     reward_scale_target: float = 10.0
     ddpg: ddpg.DDPGConfig = ddpg.DDPGConfig()
+    # ROT's agent (methods rot, rdac, irl; fish_jax.rot), beside the DDPG settings above:
+    # its batch (docs/rot.md: the encoder's backward sets the cost), exploration noise on
+    # the full action, the BC term's weight (ROT's alpha) and RDAC's gradient penalty.
+    rot_batch: int = struct.field(pytree_node=False, default=64)
+    rot_std: float = 0.1
+    rot_std_clip: float = 0.3
+    rot_bc_weight: float = 0.03
+    disc_penalty: float = 10.0
 
     @property
     def rounds(self) -> int:
-        return -(-self.frames // self.episode_frames) if self.method == "fish" else 0
+        return -(-self.frames // self.episode_frames) if self.method in ONLINE_METHODS else 0
 
     @property
     def episode_frames(self) -> int:
@@ -207,7 +220,7 @@ class TrainConfig:
 
 class Carry(NamedTuple):
     rng: jax.Array
-    agent: ddpg.AgentState
+    agent: ddpg.AgentState | rot.RotAgent
     replay: Replay
     reward_scale: jax.Array
     frames: jax.Array
@@ -256,8 +269,17 @@ def offset_mask(guidance: str, env_fns: EnvFns) -> np.ndarray:
 
 
 def base_kind_of(config: TrainConfig) -> str:
-    """The base policy a config runs: FISH's `base`, or the method itself."""
+    """The base policy a config runs: FISH's `base`, the frozen BC policy for ROT's agent
+    (the soft Q-filter's reference), or the method itself."""
+    if config.method in ROT_METHODS:
+        return "bc"
     return config.base if config.method == "fish" else config.method
+
+
+def method_overrides(method: str) -> list[str]:
+    """FIELD=VALUE settings a method implies, applied before the user's: IRL from scratch
+    starts from BC's random initialisation (no BC steps) and has no BC term."""
+    return ["bc_steps=0", "rot_bc_weight=0"] if method == "irl" else []
 
 
 def bc_policy(config: TrainConfig, action_dim: int) -> BCPolicy:
@@ -279,14 +301,20 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     if config.schedule not in SCHEDULES:
         raise ConfigError(f"unknown schedule {config.schedule!r}; valid: {', '.join(SCHEDULES)}")
     round_frames = config.parallel_envs * int(env_fns.episode_length)
+    rot_agent = config.method in ROT_METHODS
+    if rot_agent and config.schedule != "rounds":
+        raise ConfigError(f"method {config.method!r} runs the rounds schedule only, got schedule={config.schedule!r}")
+    if config.method == "irl" and config.bc_steps != 0:
+        raise ConfigError(f"irl (IRL from scratch) starts from BC's random initialisation: bc_steps must be 0, "
+                          f"got {config.bc_steps}")
     if config.schedule == "interleaved" and config.method == "fish" and config.seed_frames < round_frames:
         raise ConfigError(f"the interleaved schedule needs seed_frames >= one round's frames "
                           f"({config.parallel_envs} x {env_fns.episode_length} = {round_frames}, got "
                           f"{config.seed_frames}): the reward scale is set from the first round's returns")
     identity = config.encoder == "identity"
     if identity:
-        if "bc" in (config.method, config.base):
-            raise ConfigError("encoder='identity' has no BC encoder or head: use a vinn or openloop base")
+        if "bc" in (config.method, config.base) or rot_agent:
+            raise ConfigError("encoder='identity' has no BC encoder or head: use FISH with a vinn or openloop base")
         config = config.replace(feature_dim=int(demos.pixels.shape[-1]))
     elif config.encoder not in HEADS:
         raise ConfigError(f"unknown encoder head {config.encoder!r}; valid: {', '.join(ENCODERS)}")
@@ -316,7 +344,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     agent_dim = config.feature_dim * (2 if config.agent_features == "deviation" else 1)
     config = config.for_env(env_fns).replace(ddpg=scale_action_tiles(config.ddpg, agent_dim))
     T, A, P = int(env_fns.episode_length), int(env_fns.action_size), config.parallel_envs
-    mask = jnp.asarray(offset_mask(config.guidance, env_fns))
+    mask = jnp.ones(A) if rot_agent else jnp.asarray(offset_mask(config.guidance, env_fns))
     eval_placements = jnp.asarray(env_fns.eval_placements, jnp.float32)
     demo_pixels, demo_actions = jnp.asarray(demos.pixels), jnp.asarray(demos.actions, jnp.float32)
     model = bc_policy(config, A)
@@ -324,6 +352,13 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     base_kind = base_kind_of(config)
     updates_per_round = config.episode_frames // config.frames_per_update
     capacity = max(config.rounds, 1) * P
+    rdac = config.method == "rdac"
+    rcfg = rot.RotConfig(
+        ddpg=scale_action_tiles(config.ddpg, config.feature_dim).replace(batch_size=config.rot_batch),
+        std=config.rot_std, std_clip=config.rot_std_clip, bc_weight=config.rot_bc_weight, pad=config.bc_pad,
+        discriminator=rdac, disc_penalty=config.disc_penalty)
+    demo_obs_flat = demo_pixels[:, :T].reshape((-1,) + demo_pixels.shape[2:])  # ROT's BC term's pairs
+    demo_actions_flat = demo_actions.reshape(-1, A)
 
     def first_frames(placements):
         """Episodes' first frames at `placements` (reset, before any action)."""
@@ -405,33 +440,40 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
 
     # An episode in three pieces, so that the interleaved round can update between env steps.
     def episode_start(ctx, placements, rng):
-        """-> the env step's carry (env states, z, key, AR(1) noise) and each episode's nearest demo."""
+        """-> the env step's carry (env states, z, key, AR(1) noise, the frames ROT's actor reads
+        or None) and each episode's nearest demo."""
         states = jax.vmap(env_fns.reset, in_axes=(None, 0))(jax.random.PRNGKey(0), placements)
-        z0 = encode(ctx.bc, jax.vmap(env_fns.obs)(states))
+        frames0 = jax.vmap(env_fns.obs)(states)
+        z0 = encode(ctx.bc, frames0)
         demo_idx = jax.vmap(lambda z: base_lib.nearest_demo(z, ctx.demo_feats))(z0)
         key = jax.random.PRNGKey(0) if rng is None else rng
         # the noise's start (unused by the deterministic policy, rng=None)
         n = placements.shape[0]
         eps0 = jnp.zeros((n, A)) if rng is None else jax.random.normal(jax.random.fold_in(key, T), (n, A))
-        return (states, z0, key, eps0), demo_idx
+        return (states, z0, key, eps0, frames0 if rot_agent else None), demo_idx
 
     def env_step(ctx, demo_idx, actor_params, explore, with_frames, carry, t):
         """Act at step t (base action + residual, with exploration noise if `explore`; the base alone
-        if actor_params is None) and step the envs -> (carry, (z, a_b, a_r, dense, frames | None))."""
-        states, z, key, eps = carry
+        if actor_params is None; ROT's agent: its action, a_r, from the frames) and step the envs
+        -> (carry, (z, a_b, a_r, dense, frames | None))."""
+        states, z, key, eps, frame = carry
         key, k = jax.random.split(key)
         a_b = bases(ctx, z, t, demo_idx)
         if explore:
-            eps = ddpg.correlated_noise(k, eps, dcfg.noise_corr)
-        if actor_params is None:
-            a_r, a = jnp.zeros_like(a_b), a_b
+            eps = ddpg.correlated_noise(k, eps, 0.0 if rot_agent else dcfg.noise_corr)
+        if actor_params is None:  # ROT's a_r is the executed action
+            a_r, a = (a_b if rot_agent else jnp.zeros_like(a_b)), a_b
+        elif rot_agent:
+            a = a_r = rot.act(rcfg, model, actor_params, frame, eps if explore else None)
         else:
             a_r, a = ddpg.act(dcfg, actor_params, agent_view(ctx, z, t, demo_idx), a_b, mask,
                               eps=eps if explore else None)
         states = jax.vmap(env_fns.step)(states, a)
-        z_next = encode(ctx.bc, jax.vmap(env_fns.obs)(states))
+        frames = jax.vmap(env_fns.obs)(states)
+        z_next = encode(ctx.bc, frames)
         dense = jax.vmap(env_fns.dense_reward)(states)
-        return (states, z_next, key, eps), (z, a_b, a_r, dense, jax.vmap(env_fns.obs)(states) if with_frames else None)
+        return ((states, z_next, key, eps, frames if rot_agent else None),
+                (z, a_b, a_r, dense, frames if with_frames else None))
 
     def episode_end(ctx, demo_idx, carry, steps, frames0=None):
         """The scanned steps [T, P, ...] -> the episode dict (per episode, z and a_b with the last frame's)."""
@@ -449,7 +491,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         """P episodes in parallel -> dict of z [P,T+1,D], a_b [P,T+1,A], a_r [P,T,A], dense [P,T],
         success [P], final_state (env states), demo_idx [P] (and frames [P,T+1,...])."""
         carry, demo_idx = episode_start(ctx, placements, rng)
-        frames0 = jax.vmap(env_fns.obs)(carry[0]) if with_frames else None
+        frames0 = jax.vmap(env_fns.obs)(carry[0]) if with_frames else None  # the same as ROT's carry's
         carry, steps = jax.lax.scan(
             lambda c, t: env_step(ctx, demo_idx, actor_params, rng is not None, with_frames, c, t),
             carry, jnp.arange(T))
@@ -463,17 +505,27 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         frame_rewards, _ = jax.vmap(lambda z: ot_rewards(view(z), demo_view, cost=config.ot_cost))(ep["z"])
         return frame_rewards[:, 1:]  # the action at o_t is credited with o_{t+1}'s reward
 
+    def offsets(ep):
+        """The episodes' offsets [P, T, A]: FISH's masked residuals; for ROT's agent, its
+        actions' departures from the frozen BC policy's."""
+        return ep["a_r"] - ep["a_b"][:, :-1] if rot_agent else ep["a_r"] * mask
+
     def evaluate(ctx, actor_params, placements, with_frames=False):
         ep = rollout(ctx, actor_params, placements, None, with_frames)
         out = {"success": ep["success"], "final_dense": ep["dense"][:, -1],
-               "mean_abs_offset": jnp.mean(jnp.abs(ep["a_r"]) * mask)}
+               "mean_abs_offset": jnp.mean(jnp.abs(offsets(ep)))}
         return {**out, "frames": ep["frames"]} if with_frames else out
 
     def init(rng, bc_params):
         k_agent, k_run = jax.random.split(rng)
         ctx = make_context(bc_params, k_run)
-        agent = ddpg.agent_init(k_agent, dcfg, agent_dim, A)
-        carry = Carry(k_run, agent, replay_init(capacity, T, agent_dim, A),
+        if rot_agent:  # the replay keeps the frames (the encoder trains) and the frozen z (RDAC's input)
+            agent = rot.agent_init(k_agent, rcfg, model, bc_params, config.feature_dim, config.feature_dim)
+            replay = replay_init(capacity, T, config.feature_dim, A, frame_shape=demo_pixels.shape[-3:])
+        else:
+            agent = ddpg.agent_init(k_agent, dcfg, agent_dim, A)
+            replay = replay_init(capacity, T, agent_dim, A)
+        carry = Carry(k_run, agent, replay,
                       jnp.zeros(()), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
                       jnp.zeros((), jnp.int32))
         return carry, ctx
@@ -483,35 +535,49 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         target = lambda frames: jnp.maximum((frames - config.seed_frames) // config.frames_per_update, 0)
         return jnp.clip(target((r + 1) * P * T) - target(r * P * T), 0, updates_per_round)
 
-    def gated_update(agent, slot, allowed, replay, scale, keys):
+    def gated_update(ctx, agent, slot, allowed, replay, scale, keys):
         """Update slot `slot` of a round -> (agent, critic loss | NaN).  Slots run in order; the first
         `updates_per_round - allowed` are the ones that fall before the seed frames."""
         def do(a):
             ka, kb = jax.random.split(keys[slot])
-            batch = replay_sample(replay, ka, dcfg.batch_size, dcfg.n_step, dcfg.gamma, scale)
-            a2, m = ddpg.update(dcfg, a, batch, mask, kb)
+            if rot_agent:
+                batch = replay_sample(replay, ka, rcfg.ddpg.batch_size, dcfg.n_step, dcfg.gamma, scale)
+                k_demo, kb = jax.random.split(kb)
+                i = jax.random.randint(k_demo, (rcfg.ddpg.batch_size,), 0, demo_obs_flat.shape[0])
+                demo_z = ctx.demo_feats[:, :T].reshape(-1, ctx.demo_feats.shape[-1])[i] if rdac else None
+                a2, m = rot.update(rcfg, model, a, batch, demo_obs_flat[i], demo_actions_flat[i], kb, demo_z)
+            else:
+                batch = replay_sample(replay, ka, dcfg.batch_size, dcfg.n_step, dcfg.gamma, scale)
+                a2, m = ddpg.update(dcfg, a, batch, mask, kb)
             return a2, m["critic_loss"]
 
         return jax.lax.cond(slot >= updates_per_round - allowed, do, lambda a: (a, jnp.nan), agent)
 
     # -- phase 2: a round is collect -> relabel -> learn ------------------------------------
     def collect(ctx, agent, placements, rng):
-        """P episodes in parallel with the agent's exploring actor -> the episode dict."""
-        return rollout(ctx, agent.actor, placements, rng)
+        """P episodes in parallel with the agent's exploring actor -> the episode dict (with the
+        frames for ROT's agent, whose replay keeps them)."""
+        return rollout(ctx, agent.actor, placements, rng, with_frames=rot_agent)
 
     def relabel(ctx, ep, c: Carry):
-        """-> the episode's rewards [P, T] (OT or oracle, unscaled), the reward scale (set from
-        round 0's returns) and the agent's views of its frames [P, T+1, F] for the replay."""
+        """-> the episode's rewards [P, T] (OT or oracle, unscaled; RDAC: the discriminator's), the
+        reward scale (set from round 0's returns; RDAC: 1) and the agent's views of its frames
+        [P, T+1, F] for the replay (ROT's agent: the frozen encoder's z, the discriminator's input)."""
+        if rdac:  # the discriminator's logit on the frozen features of o_{t+1}, unscaled (scale 1)
+            rewards = rot.discriminator_reward(c.agent.disc, rcfg, ep["z"][:, 1:])
+            return rewards, jnp.ones(()), ep["z"]
         rewards = episode_rewards(ctx, ep)
         scale = jnp.where(c.round == 0, auto_reward_scale(rewards.sum(-1), config.reward_scale_target),
                           c.reward_scale)
+        if rot_agent:
+            return rewards, scale, ep["z"]
         views = agent_view(ctx, ep["z"], jnp.arange(T + 1)[None], ep["demo_idx"][:, None])
         return rewards, scale, views
 
     def learn(ctx, agent, replay, scale, round_index, keys):
         """Round `round_index`'s gated DDPG updates -> (agent, critic losses [updates_per_round])."""
         allowed = updates_allowed(round_index)
-        return jax.lax.scan(lambda a, slot: gated_update(a, slot, allowed, replay, scale, keys), agent,
+        return jax.lax.scan(lambda a, slot: gated_update(ctx, a, slot, allowed, replay, scale, keys), agent,
                             jnp.arange(updates_per_round))
 
     def one_round(ctx, c: Carry, r):
@@ -519,7 +585,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         placements = env_fns.sample_placements(k_place, P)
         ep = collect(ctx, c.agent, placements, k_roll)
         rewards, scale, views = relabel(ctx, ep, c)
-        replay = replay_add(c.replay, views, ep["a_b"], ep["a_r"], rewards)
+        replay = replay_add(c.replay, views, ep["a_b"], ep["a_r"], rewards, ep.get("frames") if rot_agent else None)
         agent, losses = learn(ctx, c.agent, replay, scale, r, jax.random.split(k_upd, updates_per_round))
         return end_round(ctx, c, r, rng, ep, rewards, scale, replay, agent, losses)
 
@@ -541,7 +607,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                 slot = first + j
 
                 def run(a):
-                    a, loss = gated_update(a, slot, allowed, c.replay, c.reward_scale, keys)
+                    a, loss = gated_update(ctx, a, slot, allowed, c.replay, c.reward_scale, keys)
                     return a, losses.at[slot].set(loss)
 
                 return jax.lax.cond(slot < last, run, lambda a: (a, losses), agent), None
@@ -576,7 +642,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                    "updates": updates, "episode_return": returns.mean(),
                    "reward_scale": scale, "train_success": ep["success"].mean(),
                    "train_final_dense": ep["dense"][:, -1].mean(),
-                   "mean_abs_offset": jnp.sum(jnp.abs(ep["a_r"]) * mask) / (P * T * jnp.maximum(mask.sum(), 1)),
+                   "mean_abs_offset": jnp.sum(jnp.abs(offsets(ep))) / (P * T * jnp.maximum(mask.sum(), 1)),
                    "critic_loss": jnp.nanmean(losses),
                    "eval_success": jnp.mean(ev["success"]), "eval_success_per_placement": ev["success"],
                    "eval_offset": ev["mean_abs_offset"],
