@@ -336,6 +336,8 @@ def main(argv=None) -> dict:
     p.add_argument("--quick", action="store_true", help="the test suite's tiny runs: 2 seeds, a few frames "
                                                        "(numbers meaningless; the harness only)")
     p.add_argument("--list", action="store_true", help="print the cells and their state, run nothing")
+    p.add_argument("--no-run", action="store_true", help="write the tables from the finished cells only; "
+                                                        "the others show as not run")
     args = p.parse_args(argv)
     from experiments.devices import DeviceError, configure
     try:  # before anything starts JAX's backend (a task's MJX model does)
@@ -372,8 +374,10 @@ def main(argv=None) -> dict:
                 else f"{todo[c.out][1]:8s} {c.out}"
             print(f"{key:11s} {label:40s} {task:20s} {state}")
         return {}
-    runs = [(c, s) for c, s in todo.values() if s != "done"]
-    print(f"[tables] {len(todo)} run(s) for {len(cells)} cell(s): {len(todo) - len(runs)} done, {len(runs)} to run",
+    unfinished = [(c, s) for c, s in todo.values() if s != "done"]
+    runs = [] if args.no_run else unfinished
+    print(f"[tables] {len(todo)} run(s) for {len(cells)} cell(s): {len(todo) - len(unfinished)} done, "
+          f"{len(unfinished)} {'not finished (--no-run: shown as not run)' if args.no_run else 'to run'}",
           file=sys.stderr, flush=True)
     for i, (c, state) in enumerate(runs):
         extra = " ".join(c.row.overrides)
@@ -387,7 +391,8 @@ def main(argv=None) -> dict:
                 print(f"[tables] the cell {c.out} {what}; finished cells are kept: the same command continues",
                       file=sys.stderr)
                 sys.exit(e.code)
-    results = {k: read_cell(c) for k, c in cells.items() if c is not None}
+    finished = {out for out, (c, _) in todo.items() if cell_state(c) == "done"}  # --no-run: the others stay out
+    results = {k: read_cell(c) for k, c in cells.items() if c is not None and c.out in finished}
     summary = summarize(cells, results)
     os.makedirs(args.out, exist_ok=True)
     n_seeds = len(next(iter(results.values()))["per_seed"]) if results else 0

@@ -461,7 +461,8 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
     """`experiments.tables --quick` on the methods table (peg-in-cup, the tiny runs' config;
     FISH and open-loop only, whose programs the tests above compiled): each cell's number is
     its run's metrics.json, the rows that do not run say so beside the paper's number, a
-    second call runs nothing, and a cell made with another config is run again."""
+    second call runs nothing, a cell made with another config is left out by --no-run and
+    run again without it."""
     import csv
     from experiments import tables
     runs, out = str(tmp_path / "runs"), str(tmp_path / "out")
@@ -476,7 +477,7 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
         assert cell["per_seed"] == m["success_per_seed"] and cell["mean"] == m["success_mean"]
     assert rows["ROT"]["cells"]["peg_in_cup"] is None and rows["BC"]["cells"]["peg_in_cup"] is None
     text = open(os.path.join(out, "TABLES.md")).read()
-    assert "## Success by method (the paper's Table I)" in text and "| ROT | not implemented yet [0.5] |" in text
+    assert "## Success by method (the paper's Table I)" in text and "| ROT | not run [0.5] |" in text
     assert "| BC | not run [0.5] |" in text
     assert os.path.getsize(os.path.join(out, "table_methods.png")) > 0
     with open(os.path.join(out, "tables.csv")) as f:
@@ -491,6 +492,10 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
     record["knn_k"] = 3  # as if made by another config
     with open(os.path.join(runs, "peg_in_cup", "openloop", "config.json"), "w") as f:
         json.dump(record, f)
+    summary = tables.main(argv + ["--no-run"])
+    assert "1 done, 1 not finished (--no-run" in capsys.readouterr().err and os.path.getmtime(metrics) == stamp
+    rows = {r["label"]: r for r in summary["methods"]["rows"]}
+    assert rows["open-loop"]["cells"]["peg_in_cup"] is None and rows["FISH"]["cells"]["peg_in_cup"] is not None
     tables.main(argv)
     assert "1 done, 1 to run" in capsys.readouterr().err and os.path.getmtime(metrics) > stamp
 
@@ -500,7 +505,7 @@ def test_tables_list_every_cell_and_bad_flags(tmp_path, cache, capsys):
     tables.main(["--list", "--tasks", "peg_in_cup", "--runs", str(tmp_path), "--cache-dir", cache])
     lines = capsys.readouterr().out.splitlines()
     # 6 + 3 + 2 + 4 + 4 + 3 rows; semi-guided is guided on peg-in-cup: the same folder
-    assert len(lines) == 22 and sum("cannot run" in l for l in lines) == 7
+    assert len(lines) == 22 and sum("cannot run" in l for l in lines) == 4  # 3 weights, the online encoder
     fish = os.path.join(str(tmp_path), "peg_in_cup", "fish")
     assert [l.split()[0] for l in lines if l.endswith(fish)] == ["methods", "guidance", "guidance", "offset_reg",
                                                                   "base", "pretrained", "encoder"]
@@ -510,3 +515,19 @@ def test_tables_list_every_cell_and_bad_flags(tmp_path, cache, capsys):
         with pytest.raises(SystemExit):
             tables.main(bad + ["--list"])
         assert msg in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("method", ["rot", pytest.param("rdac", marks=pytest.mark.slow),
+                                    pytest.param("irl", marks=pytest.mark.slow)])
+def test_the_baselines_run_end_to_end(tmp_path, cache, method):
+    """ROT's agent at the tiny size: the rounds' updates, the final evaluation of its own actor,
+    RDAC's reward named in the results, IRL's phase 1 with no BC steps."""
+    argv = [a for a in TINY if method != "irl" or a not in ("--bc-steps", "5")]
+    out = str(tmp_path / method)
+    res = main(argv + ["--method", method, "--set", "rot_batch=8", "--no-media", "--out", out, "--cache-dir", cache])
+    h = _history(out)
+    assert [r["updates"][0] for r in h] == [0, 20, 40] and all(np.isfinite(h[-1]["critic_loss"]))
+    assert len(res["success_per_seed"]) == 2 and 0 <= res["success_mean"] <= 1
+    assert res["reward"] == ("discriminator" if method == "rdac" else "ot")
+    with open(os.path.join(out, "config.json")) as f:
+        assert json.load(f)["bc_steps"] == (0 if method == "irl" else 5)
