@@ -1,5 +1,5 @@
 """`python -m experiments.benchmarks.bench --quick` runs every benchmark at a small size, so the harness cannot
-rot: the default suite runs the sections that compile little, `make test-all` the seeds and devices sections
+rot: the default suite runs the sections that compile little, `make test-all` the seeds, devices and ROT sections
 (their programs cost minutes to compile cold; docs/test-suite.md)."""
 import json
 
@@ -24,10 +24,11 @@ def test_bench_quick(tmp_path):
 
 
 @pytest.mark.slow
-def test_bench_quick_seeds_and_devices(tmp_path):
+def test_bench_quick_seeds_devices_and_rot(tmp_path):
     from experiments.benchmarks.bench import main
-    main(["--quick", "--out", str(tmp_path), "--only", "seeds,devices"])
+    main(["--quick", "--out", str(tmp_path), "--only", "seeds,devices,rot"])
     data = json.loads((tmp_path / "benchmarks_quick.json").read_text())
+    assert all(v["median"] > 0 for v in data["rot"]["ms_per_update"].values())
     assert data["seeds"]["by_S"]["2"]["vmapped_s"]["median"] > 0
     assert data["seeds"]["by_S"]["2"]["two_groups_on_threads_s"]["median"] > 0
     assert data["devices"]["phase1"]["two_devices_s"]["median"] > 0 or data["devices"]["cores"] < 2

@@ -347,6 +347,62 @@ def bench_round(quick: bool) -> dict:
     return res
 
 
+def bench_rot(quick: bool) -> dict:
+    """ROT's update (fish_jax.rot: the encoder's forward and backward on the replay's frames)
+    at its batch and the authors', beside FISH's update on features; peg-in-cup, the CLI's recipe."""
+    import envs
+    from experiments import common
+    from fish_jax import ddpg, rot
+    from fish_jax.replay import replay_add, replay_init, replay_sample
+    from fish_jax.train import bc_policy, scale_action_tiles
+    env = envs.make("peg_in_cup")
+    cfg = _cli_config(env, quick, bc_steps=0, bc_batch=8)
+    T, A, H = env.episode_length, env.action_size, env.image_size
+    model = bc_policy(cfg, A)
+    frames = jax.random.randint(jax.random.PRNGKey(0), (4, T + 1, H, H, 3), 0, 256).astype(jnp.uint8)
+    params = model.init(jax.random.PRNGKey(1), frames[0, :1], method=model.all_heads)
+    D = model.apply(params, frames[0, :1], method=model.encode).shape[-1]
+    buf = replay_add(replay_init(4, T, D, A, frame_shape=(H, H, 3)), jnp.zeros((4, T + 1, D)),
+                     jnp.zeros((4, T + 1, A)), jnp.zeros((4, T, A)), jnp.zeros((4, T)), frames)
+    n_upd, reps = (2, 2) if quick else (10, 3)
+    res = {"updates_timed": n_upd, "ms_per_update": {}}
+    for batch in ((8,) if quick else (cfg.rot_batch, 256)):
+        rcfg = rot.RotConfig(ddpg=scale_action_tiles(cfg.ddpg, D).replace(batch_size=batch), pad=cfg.bc_pad)
+        agent = rot.agent_init(jax.random.PRNGKey(2), rcfg, model, params, D, D)
+        demo_obs, demo_act = frames[0, jnp.arange(batch) % T], jnp.zeros((batch, A))  # the BC term's pairs
+
+        def updates(agent, key, rcfg=rcfg, batch=batch, demo_obs=demo_obs):
+            def one(a, k):
+                ka, kb = jax.random.split(k)
+                return rot.update(rcfg, model, a, replay_sample(buf, ka, batch, 3, 0.99), demo_obs, demo_act, kb)[0], None
+            out = jax.lax.scan(one, agent, jax.random.split(key, n_upd))[0]
+            return sum(jnp.sum(x) for x in jax.tree.leaves((out.actor, out.critic)))
+
+        upd = jax.jit(updates)
+        jax.block_until_ready(upd(agent, jax.random.PRNGKey(3)))
+        res["ms_per_update"][f"ROT, batch {batch}"] = _per(
+            timed(lambda: jax.block_until_ready(upd(agent, jax.random.PRNGKey(3))), reps), n_upd)
+    F = 2 * D  # FISH's agent sees the deviation view, twice z
+    dcfg = scale_action_tiles(cfg.ddpg, F)
+    fbuf = replay_add(replay_init(4, T, F, A), jnp.zeros((4, T + 1, F)), jnp.zeros((4, T + 1, A)),
+                      jnp.zeros((4, T, A)), jnp.zeros((4, T)))
+    mask = jnp.asarray(env.guide_mask, jnp.float32)
+
+    def fish_updates(agent, key):
+        def one(a, k):
+            ka, kb = jax.random.split(k)
+            return ddpg.update(dcfg, a, replay_sample(fbuf, ka, dcfg.batch_size, 3, 0.99), mask, kb)[0], None
+        out = jax.lax.scan(one, agent, jax.random.split(key, n_upd))[0]
+        return sum(jnp.sum(x) for x in jax.tree.leaves((out.actor, out.critic)))
+
+    fupd = jax.jit(fish_updates)
+    fagent = ddpg.agent_init(jax.random.PRNGKey(4), dcfg, F, A)
+    jax.block_until_ready(fupd(fagent, jax.random.PRNGKey(5)))
+    res["ms_per_update"][f"FISH, batch {dcfg.batch_size} (features)"] = _per(
+        timed(lambda: jax.block_until_ready(fupd(fagent, jax.random.PRNGKey(5))), reps), n_upd)
+    return res
+
+
 def machine_info() -> dict:
     info = {"python": sys.version.split()[0], "platform": platform.platform(), "cpus": os.cpu_count(),
             "jax": jax.__version__}
@@ -503,6 +559,12 @@ def markdown(results: dict, notes: str = "") -> str:
         if "bitwise_two_devices_vs_one" in dv["online"]:
             L += ["", f"Online results on two devices bitwise those on one: {dv['online']['bitwise_two_devices_vs_one']}."]
         L += ["", "Compiles not counted.", ""]
+    ro = results.get("rot")
+    if ro:
+        L += [f"## ROT's update vs FISH's, peg-in-cup, the fish recipe's encoder, ms per update "
+              f"({ro['updates_timed']} updates per repetition)", "", "| update | ms |", "|---|---|"]
+        L += [f"| {k} | {fmt(v)} |" for k, v in ro["ms_per_update"].items()]
+        L.append("")
     rd = results.get("round")
     if rd:
         L += [f"## One online round, one seed (P = {rd['parallel_envs']}, T = {rd['episode_length']}), "
@@ -518,7 +580,7 @@ def markdown(results: dict, notes: str = "") -> str:
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m experiments.benchmarks.bench", description=__doc__)
     p.add_argument("--quick", action="store_true", help="small sizes (for the test suite)")
-    p.add_argument("--only", default=None, help="comma list of: render,env,env_key_insertion,ot,encoder,seeds,devices,round (writes "
+    p.add_argument("--only", default=None, help="comma list of: render,env,env_key_insertion,ot,encoder,seeds,devices,round,rot (writes "
                    "benchmarks_partial.json and BENCHMARKS_partial.md; the full run's files stay)")
     p.add_argument("--out", default=None, help="directory for the JSON and markdown (default: repo root)")
     p.add_argument("--e2e", action="store_true", help="FISH end to end (5 seeds) instead of 1-5")
@@ -543,11 +605,11 @@ def main(argv=None):
             json.dump(res, f, indent=2)
         print(json.dumps(res["timing_s"], indent=1))
         return res
-    names = ["render", *map(env_key, ENV_TASKS), "ot", "encoder", "seeds", "devices", "round"]
+    names = ["render", *map(env_key, ENV_TASKS), "ot", "encoder", "seeds", "devices", "round", "rot"]
     if args.only:
         names = [n for n in args.only.split(",") if n]
     fns = {"render": bench_render, "ot": bench_ot, "encoder": bench_encoder, "seeds": bench_seeds,
-           "devices": bench_devices, "round": bench_round,
+           "devices": bench_devices, "round": bench_round, "rot": bench_rot,
            **{env_key(t): functools.partial(bench_env, task=t) for t in ENV_TASKS}}
     results = {"machine": machine_info(), "quick": args.quick}
     # A partial run (--only) must not replace the full run's files: its own, printed too.
