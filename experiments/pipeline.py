@@ -424,7 +424,7 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
                     w.writerow([r, s] + [h[k][i] for k in keys_])
     if not args.no_media:
         _progress("writing figures and GIFs ...")
-        plots.write_all(out, history, placements, ev, env, name)
+        plots.write_all(out, history, placements, ev, env, name, cfg.method)
         sys.stderr.write("\r" + " " * _progress_width() + "\r")
     print(f"{args.method} on {args.task}: success {mean:.2f} (95% CI {lo:.2f}..{hi:.2f}) over "
           f"{len(seeds)} seeds x {len(placements)} placements")

@@ -6,6 +6,9 @@ import os
 import numpy as np
 
 
+METHOD_LABELS = {"fish": "FISH", "rot": "ROT", "rdac": "RDAC", "irl": "IRL from scratch"}
+
+
 def _plt():
     import matplotlib
     matplotlib.use("Agg")
@@ -13,7 +16,7 @@ def _plt():
     return plt
 
 
-def learning_curve(history, path):
+def learning_curve(history, path, method: str = "fish"):
     plt = _plt()
     frames = np.array([h["frames"][0] for h in history])
     succ = np.array([h["eval_success"] for h in history], float)  # [R, S]
@@ -26,7 +29,7 @@ def learning_curve(history, path):
     ax.plot(f, m, color="C0", lw=2, label=f"mean over {s.shape[1]} seeds")
     ax.fill_between(f, np.clip(m - sd, 0, 1), np.clip(m + sd, 0, 1), color="C0", alpha=0.2,
                     label="±1 std (clipped to [0, 1])")
-    ax.set(xlabel="online frames", ylabel="eval success", ylim=(-0.05, 1.05), title="FISH learning curve")
+    ax.set(xlabel="online frames", ylabel="eval success", ylim=(-0.05, 1.05), title=f"{METHOD_LABELS.get(method, method)} learning curve")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -86,9 +89,9 @@ def rollout_gif(frames, success, path, scale=2):
     imageio.mimsave(path, out, duration=0.15, loop=0)
 
 
-def write_all(out, history, placements, ev, env, name="metrics"):
+def write_all(out, history, placements, ev, env, name="metrics", method="fish"):
     if history:
-        learning_curve(history, os.path.join(out, "learning_curve.png"))
+        learning_curve(history, os.path.join(out, "learning_curve.png"), method)
         reward_vs_success(history, os.path.join(out, "reward_vs_success.png"))
     placement_map(np.asarray(placements), ev["success"].mean(0), env, os.path.join(out, f"placements_{name}.png"))
     if "frames" in ev:  # not with --observation state (nothing is rendered)
