@@ -230,7 +230,7 @@ def summarize(cells, results) -> dict:
             agg = {name: stratified_bootstrap_ci(got, fn) for name, fn in AGGREGATES.items()} if got else None
             rows.append({"label": row.label, "method": row.method, "overrides": list(row.overrides),
                          "missing": row.missing, "cells": per_task, "paper": {t: row.paper.get(t) for t in tasks},
-                         "aggregate": agg})
+                         "aggregate": agg, "tasks_covered": len(got)})
         out[key] = {"title": table.title, "source": table.source, "tasks": tasks, "rows": rows}
     return out
 
@@ -251,9 +251,11 @@ def markdown(summary, header: str) -> str:
                 else:
                     lo, hi = res["ci95"]
                     cells.append(f"{_fmt(res['mean'])} ({_fmt(lo)}–{_fmt(hi)}){ref}")
+            # a row that misses tasks is aggregated over the ones it has, and says so
+            part = "" if r["tasks_covered"] == len(t["tasks"]) else f", {r['tasks_covered']} of {len(t['tasks'])} tasks"
             for name in ("mean", "iqm"):
                 a = (r["aggregate"] or {}).get(name)
-                cells.append("" if a is None else f"{_fmt(a[0])} ({_fmt(a[1])}–{_fmt(a[2])})")
+                cells.append("" if a is None else f"{_fmt(a[0])} ({_fmt(a[1])}–{_fmt(a[2])}{part})")
             lines.append(f"| {r['label']} | " + " | ".join(cells) + " |")
         lines += ["", f"![{t['title']}](table_{key}.png)", ""]
     return "\n".join(lines)

@@ -531,3 +531,15 @@ def test_the_baselines_run_end_to_end(tmp_path, cache, method):
     assert res["reward"] == ("discriminator" if method == "rdac" else "ot")
     with open(os.path.join(out, "config.json")) as f:
         assert json.load(f)["bc_steps"] == (0 if method == "irl" else 5)
+
+
+def test_a_rows_aggregate_says_when_it_misses_tasks():
+    from experiments import tables
+    cell = {"per_seed": [1.0, 0.0], "mean": 0.5, "ci95": [0.0, 1.0], "seconds": 1.0, "seeds": [0, 1]}
+    cells = {("methods", "FISH", "peg_in_cup"): object(), ("methods", "FISH", "key_insertion"): object()}
+    results = {("methods", "FISH", "peg_in_cup"): cell}
+    text = tables.markdown(tables.summarize(cells, results), "")
+    fish = [line for line in text.splitlines() if line.startswith("| FISH |")][0]
+    assert fish.count("1 of 2 tasks") == 2 and "| not run [0.8] |" in fish
+    results[("methods", "FISH", "key_insertion")] = cell
+    assert "of 2 tasks" not in tables.markdown(tables.summarize(cells, results), "")
