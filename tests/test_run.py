@@ -517,11 +517,13 @@ def test_tables_list_every_cell_and_bad_flags(tmp_path, cache, capsys):
         assert msg in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("method", ["rot", pytest.param("rdac", marks=pytest.mark.slow),
-                                    pytest.param("irl", marks=pytest.mark.slow)])
+@pytest.mark.slow
+@pytest.mark.parametrize("method", ["rot", "rdac", "irl"])
 def test_the_baselines_run_end_to_end(tmp_path, cache, method):
     """ROT's agent at the tiny size: the rounds' updates, the final evaluation of its own actor,
-    RDAC's reward named in the results, IRL's phase 1 with no BC steps."""
+    RDAC's reward named in the results, IRL's phase 1 with no BC steps.  Slow (rot alone
+    109 s of the default suite at 10ac4cd); the default suite traces the three programs
+    (tests/test_rot.py) and runs ROT's update."""
     argv = [a for a in TINY if method != "irl" or a not in ("--bc-steps", "5")]
     out = str(tmp_path / method)
     res = main(argv + ["--method", method, "--set", "rot_batch=8", "--no-media", "--out", out, "--cache-dir", cache])
