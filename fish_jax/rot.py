@@ -32,7 +32,7 @@ from fish_jax.bc import BCPolicy
 from fish_jax.encoder import random_shift
 from fish_jax.replay import Batch
 
-__all__ = ["RotConfig", "RotAgent", "Discriminator", "agent_init", "act", "update", "discriminator_reward",
+__all__ = ["RotConfig", "RotAgent", "Discriminator", "encode", "head_action", "agent_init", "act", "update", "discriminator_reward",
            "discriminator_loss"]
 
 
