@@ -8,7 +8,9 @@ Each cell is one row (a method, or FISH with an ablation's override) on one task
 `experiments.run` run over the seeds on the task's fixed evaluation placements, in
 `--runs/<task>/<row>`.  The matrix is resumable: a finished cell (its metrics.json made
 with the same config) is read, never recomputed; an interrupted one resumes from its
-checkpoint.  Cells whose configs are equal are one run (FISH's row in the methods table
+checkpoint.  A finished cell's config.json and metrics.json are also kept beside the
+tables, in `--out/cells/<task>/<row>`, so that a checkout without the run folders reads
+them too.  Cells whose configs are equal are one run (FISH's row in the methods table
 is the guided row of the guidance table), and every cell of a recipe shares the phase-1
 cache (`--cache-dir`).  Cells skip the reward check and the media (`experiments.run`
 gives both).
@@ -26,6 +28,7 @@ import datetime
 import json
 import os
 import re
+import shutil
 import subprocess
 import sys
 from typing import NamedTuple
@@ -141,6 +144,7 @@ class Cell(NamedTuple):
     argv: tuple  # experiments.run's flags, without --out and resume flags
     out: str
     record: dict  # the config record its run writes (experiments.pipeline.config_record)
+    kept: str | None = None  # where its config.json and metrics.json are kept once finished
 
 
 def _run_argv(row: Row, task: str, seeds: str, cache_dir: str, quick: bool, devices) -> list:
@@ -152,10 +156,11 @@ def _run_argv(row: Row, task: str, seeds: str, cache_dir: str, quick: bool, devi
 
 
 def plan(tables, tasks, seeds: str, runs_dir: str, cache_dir: str, quick: bool = False, devices=None,
-         methods=None):
+         methods=None, kept_dir=None):
     """The cells of `tables` (keys of TABLES) on `tasks`, as {(table, row label, task): Cell or
     None for a row that cannot run or whose method is not in `methods` (None: all)}; cells
-    with equal configs share the first one's folder."""
+    with equal configs share the first one's folder.  A finished cell's results are kept
+    under `kept_dir` (None: not kept) at the same relative path as its run folder."""
     import envs
     from experiments import common, run
     from experiments.pipeline import build_config, config_record
@@ -178,23 +183,50 @@ def plan(tables, tasks, seeds: str, runs_dir: str, cache_dir: str, quick: bool =
                 cfg = build_config(args, env).for_env(common.env_fns(env))
                 record = config_record(args, cfg, demos)
                 out = by_record.setdefault(json.dumps(record, sort_keys=True), out)
-                cells[(key, row.label, task)] = Cell(key, row, task, tuple(argv), out, record)
+                kept = None if kept_dir is None else os.path.join(kept_dir, os.path.relpath(out, runs_dir))
+                cells[(key, row.label, task)] = Cell(key, row, task, tuple(argv), out, record, kept)
     return cells
 
 
-def cell_state(cell: Cell) -> str:
-    """'done' (metrics.json with this cell's config), 'partial' (a checkpoint to resume),
-    'stale' (made with another config) or 'todo'."""
+KEPT_FILES = ("config.json", "metrics.json")
+
+
+def _finished_in(folder, record) -> bool:
     from experiments.pipeline import config_differences
-    metrics, config = os.path.join(cell.out, "metrics.json"), os.path.join(cell.out, "config.json")
+    if folder is None or not all(os.path.exists(os.path.join(folder, f)) for f in KEPT_FILES):
+        return False
+    with open(os.path.join(folder, "config.json")) as f:
+        return not config_differences(json.load(f), record)
+
+
+def finished_folder(cell: Cell):
+    """The folder holding the cell's results made with its config: its run folder, else its
+    kept copy (which outlives the run folders: a fresh checkout reads it), else None."""
+    return next((d for d in (cell.out, cell.kept) if _finished_in(d, cell.record)), None)
+
+
+def cell_state(cell: Cell) -> str:
+    """'done' (metrics.json with this cell's config, in its run folder or kept), 'partial'
+    (a checkpoint to resume), 'stale' (made with another config) or 'todo'."""
+    from experiments.pipeline import config_differences
+    if finished_folder(cell) is not None:
+        return "done"
+    config = os.path.join(cell.out, "config.json")
     if not os.path.exists(config):
         return "todo"
     with open(config) as f:
         if config_differences(json.load(f), cell.record):
             return "stale"
-    if os.path.exists(metrics):
-        return "done"
     return "partial" if os.path.exists(os.path.join(cell.out, "checkpoints", "latest")) else "todo"
+
+
+def keep(cell: Cell) -> None:
+    """Copy a finished run's config.json and metrics.json to the cell's kept folder."""
+    if cell.kept is None or not _finished_in(cell.out, cell.record):
+        return
+    os.makedirs(cell.kept, exist_ok=True)
+    for name in KEPT_FILES:
+        shutil.copyfile(os.path.join(cell.out, name), os.path.join(cell.kept, name))
 
 
 def run_cell(cell: Cell, state: str) -> None:
@@ -205,7 +237,7 @@ def run_cell(cell: Cell, state: str) -> None:
 
 
 def read_cell(cell: Cell) -> dict:
-    with open(os.path.join(cell.out, "metrics.json")) as f:
+    with open(os.path.join(finished_folder(cell), "metrics.json")) as f:
         m = json.load(f)
     return {"per_seed": m["success_per_seed"], "mean": m["success_mean"], "ci95": m["success_ci95"],
             "seconds": m.get("timing_s", {}).get("total"), "seeds": m["seeds"]}
@@ -363,7 +395,8 @@ def main(argv=None) -> dict:
     seeds = "2" if args.quick and args.seeds == "5" else args.seeds
     cache_dir = args.cache_dir or common.DEFAULT_CACHE
     try:
-        cells = plan(keys, tasks, seeds, args.runs, cache_dir, args.quick, args.devices, methods)
+        cells = plan(keys, tasks, seeds, args.runs, cache_dir, args.quick, args.devices, methods,
+                     kept_dir=os.path.join(args.out, "cells"))
     except SystemExit as e:  # experiments.run refused a cell's flags (its message is printed)
         sys.exit(e.code)
     todo = {}
@@ -393,6 +426,9 @@ def main(argv=None) -> dict:
                 print(f"[tables] the cell {c.out} {what}; finished cells are kept: the same command continues",
                       file=sys.stderr)
                 sys.exit(e.code)
+        keep(c)
+    for c, _ in todo.values():  # cells finished by an earlier call, too
+        keep(c)
     finished = {out for out, (c, _) in todo.items() if cell_state(c) == "done"}  # --no-run: the others stay out
     results = {k: read_cell(c) for k, c in cells.items() if c is not None and c.out in finished}
     summary = summarize(cells, results)
@@ -407,7 +443,7 @@ def main(argv=None) -> dict:
               f"fixed evaluation placements) with its 95% bootstrap interval, and in brackets the paper's number "
               f"(10 trials on the robot, 5 on the Stretch). Per row, over tasks x seeds: the mean and the "
               f"interquartile mean (IQM) with stratified-bootstrap 95% intervals. Cells with equal configs are one "
-              f"run, read from its folder (its config.json and metrics.json say how it was made). The runs' wall time, phase 1 included where it was not cached: "
+              f"run, read from its folder, or from its copy in cells/ here (its config.json and metrics.json say how it was made). The runs' wall time, phase 1 included where it was not cached: "
               f"{sum(cell_seconds.values()) / 60:.1f} min over {len(cell_seconds)} run(s).")
     with open(os.path.join(args.out, "TABLES.md"), "w") as f:
         f.write(markdown(summary, header) + "\n")

@@ -1,6 +1,7 @@
 """The CLI end to end at a tiny size: outputs, determinism, resume, bad input."""
 import json
 import os
+import shutil
 
 import numpy as np
 import pytest
@@ -496,8 +497,17 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
     assert "1 done, 1 not finished (--no-run" in capsys.readouterr().err and os.path.getmtime(metrics) == stamp
     rows = {r["label"]: r for r in summary["methods"]["rows"]}
     assert rows["open-loop"]["cells"]["peg_in_cup"] is None and rows["FISH"]["cells"]["peg_in_cup"] is not None
-    tables.main(argv)
+    last = tables.main(argv)
     assert "1 done, 1 to run" in capsys.readouterr().err and os.path.getmtime(metrics) > stamp
+    for method in ("fish", "openloop"):  # the kept copies are the runs' own files
+        for name in ("config.json", "metrics.json"):
+            with open(os.path.join(runs, "peg_in_cup", method, name)) as a, \
+                    open(os.path.join(out, "cells", "peg_in_cup", method, name)) as b:
+                assert json.load(a) == json.load(b)
+    shutil.rmtree(runs)  # a fresh checkout: the kept copies are the finished cells
+    again = tables.main(argv + ["--no-run"])
+    assert "2 done, 0 not finished" in capsys.readouterr().err
+    assert [r["cells"] for r in again["methods"]["rows"]] == [r["cells"] for r in last["methods"]["rows"]]
 
 
 def test_tables_list_every_cell_and_bad_flags(tmp_path, cache, capsys):
