@@ -463,7 +463,7 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
     FISH and open-loop only, whose programs the tests above compiled): each cell's number is
     its run's metrics.json, the rows that do not run say so beside the paper's number, a
     second call runs nothing, a cell made with another config is left out by --no-run and
-    run again without it."""
+    run again without it, and with the run folders gone the kept copies make the same table."""
     import csv
     from experiments import tables
     runs, out = str(tmp_path / "runs"), str(tmp_path / "out")
@@ -490,9 +490,10 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
     assert "2 run(s) for 6 cell(s): 2 done, 0 to run" in capsys.readouterr().err
     with open(os.path.join(runs, "peg_in_cup", "openloop", "config.json")) as f:
         record = json.load(f)
-    record["knn_k"] = 3  # as if made by another config
-    with open(os.path.join(runs, "peg_in_cup", "openloop", "config.json"), "w") as f:
-        json.dump(record, f)
+    record["knn_k"] = 3  # as if made by another config (the run and its kept copy)
+    for folder in (runs, os.path.join(out, "cells")):
+        with open(os.path.join(folder, "peg_in_cup", "openloop", "config.json"), "w") as f:
+            json.dump(record, f)
     summary = tables.main(argv + ["--no-run"])
     assert "1 done, 1 not finished (--no-run" in capsys.readouterr().err and os.path.getmtime(metrics) == stamp
     rows = {r["label"]: r for r in summary["methods"]["rows"]}
