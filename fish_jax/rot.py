@@ -44,7 +44,7 @@ class RotConfig:
     ddpg: ddpg.DDPGConfig = ddpg.DDPGConfig()
     std: float = 0.1  # exploration and target-smoothing noise on the action (the authors')
     std_clip: float = 0.3
-    bc_weight: float = 0.03  # ROT's alpha; 0: no BC term, no Q-filter
+    bc_weight: float = struct.field(pytree_node=False, default=0.03)  # ROT's alpha; 0: no BC term, not built
     bc_std: float = 0.1  # the width of the Gaussian the BC term's log-likelihood is of
     pad: int = struct.field(pytree_node=False, default=4)
     discriminator: bool = struct.field(pytree_node=False, default=False)  # RDAC
@@ -164,15 +164,18 @@ def update(config: RotConfig, model: BCPolicy, agent: RotAgent, batch: Batch, de
     enc_new, critic_params = optax.apply_updates((enc_params, agent.critic), upd)
     z = jax.lax.stop_gradient(z)  # the actor reads the features detached (DrQ-v2)
 
-    use_bc = config.bc_weight > 0  # a traced leaf: the BC branch is always built, weighted 0 when off
-    z_demo = jax.lax.stop_gradient(encode(model, enc_params, random_shift(k_demo, demo_obs, config.pad)))
+    use_bc = config.bc_weight > 0  # static: IRL from scratch builds no BC branch
+    if use_bc:
+        z_demo = jax.lax.stop_gradient(encode(model, enc_params, random_shift(k_demo, demo_obs, config.pad)))
 
     def actor_loss(h):
         mu = head_action(model, h, z)
         a = jnp.clip(mu + ddpg.explore_noise(k_actor, mu.shape, config.std, config.std_clip), -1, 1)
         q = jnp.minimum(*critic.apply(critic_params, z, no_base, a))
+        if not use_bc:
+            return -jnp.mean(q), jnp.zeros(())
         q_bc = jnp.minimum(*critic.apply(critic_params, z, no_base, batch.a_b))
-        lam = jnp.where(use_bc, jax.lax.stop_gradient(jnp.mean(q_bc > q)), 0.0)
+        lam = jax.lax.stop_gradient(jnp.mean(q_bc > q))
         nll = jnp.mean(jnp.sum((head_action(model, h, z_demo) - demo_actions) ** 2, -1)) / (2 * config.bc_std ** 2)
         return -(1 - lam) * jnp.mean(q) + lam * config.bc_weight * nll, lam
 

@@ -23,7 +23,7 @@ def setup():
                   reward=jnp.linspace(-1, 1, B), discount=jnp.full(B, 0.97), next_z=jnp.zeros((B, feat)),
                   next_a_b=jnp.zeros((B, A)), obs=obs, next_obs=obs[::-1])
     demo_actions = jnp.full((B, A), 0.5)
-    # one compiled scan of updates for every config (the config is an argument, a pytree)
+    # one compiled scan of updates per static config (bc_weight, pad, discriminator); the rest are leaves
     run = jax.jit(lambda cfg, agent, keys: jax.lax.scan(
         lambda a, k: rot.update(cfg, model, a, batch, obs, demo_actions, k), agent, keys))
     return model, params, obs, batch, demo_actions, feat, run
@@ -71,6 +71,20 @@ def test_the_soft_q_filter_is_the_fraction_where_the_bc_action_rates_higher(setu
     assert float(m["q_filter"][0]) == pytest.approx(expected)
     _, m0 = run(config(std=0.0, std_clip=0.0, pad=0, bc_weight=0.0), agent, jax.random.PRNGKey(7)[None])
     assert float(m0["q_filter"][0]) == 0.0  # IRL from scratch: no BC term, no filter
+
+
+def test_without_the_bc_term_the_update_does_not_encode_the_demo_frames(setup):
+    """IRL from scratch (bc_weight 0) builds no BC branch: one encoder pass fewer."""
+    model, params, obs, batch, demo_actions, feat, _ = setup
+    convs = {}
+    for w in (0.0, 0.03):
+        cfg = config(bc_weight=w)
+        agent = rot.agent_init(jax.random.PRNGKey(6), cfg, model, params, feat, feat)
+        jaxpr = jax.make_jaxpr(lambda a: rot.update(cfg, model, a, batch, obs, demo_actions,
+                                                    jax.random.PRNGKey(0)))(agent)
+        convs[w] = str(jaxpr).count("custom_vjp_call")  # the encoder's conv layers (fish_jax.encoder)
+    n_layers = sum(k.startswith("Conv") for k in params["params"]["encoder"])
+    assert convs[0.03] - convs[0.0] == n_layers > 0, (convs, n_layers)
 
 
 def test_the_bc_term_pulls_the_actor_to_the_demo_actions(setup):
