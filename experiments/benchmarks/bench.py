@@ -282,6 +282,16 @@ def bench_devices(quick: bool) -> dict:
     return json.loads(r.stdout.strip().splitlines()[-1])
 
 
+def _scanned_updates(update, n: int):
+    """jit of `n` scanned `update(agent, (sample key, update key)) -> agent` from a key, reduced
+    to a sum over the actor's and critic's parameters (or XLA drops the updates as dead code)."""
+    def run(agent, key):
+        step = lambda a, k: (update(a, jax.random.split(k)), None)
+        out = jax.lax.scan(step, agent, jax.random.split(key, n))[0]
+        return sum(jnp.sum(x) for x in jax.tree.leaves((out.actor, out.critic)))
+    return jax.jit(run)
+
+
 def bench_round(quick: bool) -> dict:
     """Where one online round's time goes (one seed, the CLI's recipe and sizes): each piece jitted apart."""
     import envs
@@ -329,15 +339,8 @@ def bench_round(quick: bool) -> dict:
                      jnp.zeros((P, T)))
     mask = jnp.asarray(env.guide_mask, jnp.float32)
 
-    def updates(agent, key):
-        def one(a, k):
-            ka, kb = jax.random.split(k)
-            return ddpg.update(dcfg, a, replay_sample(buf, ka, dcfg.batch_size, dcfg.n_step, dcfg.gamma), mask, kb)[0], None
-        out = jax.lax.scan(one, agent, jax.random.split(key, n_upd))[0]
-        # depend on every parameter, or XLA drops the updates as dead code
-        return sum(jnp.sum(x) for x in jax.tree.leaves((out.actor, out.critic)))
-
-    upd = jax.jit(updates)
+    upd = _scanned_updates(lambda a, ks: ddpg.update(
+        dcfg, a, replay_sample(buf, ks[0], dcfg.batch_size, dcfg.n_step, dcfg.gamma), mask, ks[1])[0], n_upd)
     jax.block_until_ready(upd(carry.agent, jax.random.PRNGKey(4)))
     res["ms"][f"{n_upd} DDPG updates (batch {dcfg.batch_size}, width {dcfg.hidden})"] = _per(
         timed(lambda: jax.block_until_ready(upd(carry.agent, jax.random.PRNGKey(4))), reps), 1)
@@ -371,14 +374,8 @@ def bench_rot(quick: bool) -> dict:
         agent = rot.agent_init(jax.random.PRNGKey(2), rcfg, model, params, D, D)
         demo_obs, demo_act = frames[0, jnp.arange(batch) % T], jnp.zeros((batch, A))  # the BC term's pairs
 
-        def updates(agent, key, rcfg=rcfg, batch=batch, demo_obs=demo_obs):
-            def one(a, k):
-                ka, kb = jax.random.split(k)
-                return rot.update(rcfg, model, a, replay_sample(buf, ka, batch, 3, 0.99), demo_obs, demo_act, kb)[0], None
-            out = jax.lax.scan(one, agent, jax.random.split(key, n_upd))[0]
-            return sum(jnp.sum(x) for x in jax.tree.leaves((out.actor, out.critic)))
-
-        upd = jax.jit(updates)
+        upd = _scanned_updates(lambda a, ks, rcfg=rcfg, batch=batch, demo_obs=demo_obs: rot.update(
+            rcfg, model, a, replay_sample(buf, ks[0], batch, 3, 0.99), demo_obs, demo_act, ks[1])[0], n_upd)
         jax.block_until_ready(upd(agent, jax.random.PRNGKey(3)))
         res["ms_per_update"][f"ROT, batch {batch}"] = _per(
             timed(lambda: jax.block_until_ready(upd(agent, jax.random.PRNGKey(3))), reps), n_upd)
@@ -388,14 +385,8 @@ def bench_rot(quick: bool) -> dict:
                       jnp.zeros((4, T, A)), jnp.zeros((4, T)))
     mask = jnp.asarray(env.guide_mask, jnp.float32)
 
-    def fish_updates(agent, key):
-        def one(a, k):
-            ka, kb = jax.random.split(k)
-            return ddpg.update(dcfg, a, replay_sample(fbuf, ka, dcfg.batch_size, 3, 0.99), mask, kb)[0], None
-        out = jax.lax.scan(one, agent, jax.random.split(key, n_upd))[0]
-        return sum(jnp.sum(x) for x in jax.tree.leaves((out.actor, out.critic)))
-
-    fupd = jax.jit(fish_updates)
+    fupd = _scanned_updates(lambda a, ks: ddpg.update(
+        dcfg, a, replay_sample(fbuf, ks[0], dcfg.batch_size, 3, 0.99), mask, ks[1])[0], n_upd)
     fagent = ddpg.agent_init(jax.random.PRNGKey(4), dcfg, F, A)
     jax.block_until_ready(fupd(fagent, jax.random.PRNGKey(5)))
     res["ms_per_update"][f"FISH, batch {dcfg.batch_size} (features)"] = _per(
