@@ -23,7 +23,7 @@ from experiments.diagnostics.state import state_overrides
 from fish_jax.encoder_weights import weights_digest
 from fish_jax.recipes import make_config
 from fish_jax.sharding import over_seeds, pad_seeds, padded_count, put_seeds, seed_sharding, to_host
-from fish_jax.train import ONLINE_METHODS, TrainConfig, make_train, method_overrides
+from fish_jax.train import ONLINE_METHODS, TrainConfig, acting_params, make_train, method_overrides
 
 # Compiled programs kept for the life of the process, keyed by everything that shapes
 # them: a later run in the same process (a resume, a notebook, the test suite) skips
@@ -318,7 +318,7 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
         chunks = {min(args.chunk, cfg.rounds), cfg.rounds % args.chunk} - {0}
         compile_ahead([(key, "init", init, (k_rl, bc_params))]
                       + [(key, f"rounds{n}", rounds_of(n), (carry_like, ctx_like, jnp.int32(0))) for n in sorted(chunks)]
-                      + [(key, eval_tag, final_eval, (ctx_like, carry_like.agent.actor if online else None))])
+                      + [(key, eval_tag, final_eval, (ctx_like, acting_params(carry_like.agent) if online else None))])
 
     rc_summary = {"pairwise_accuracy_mean": None, "spearman_mean": None}
     rc_path = os.path.join(out, "reward_check.json")
@@ -389,7 +389,7 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
 
     # Final deterministic evaluation, all placements in parallel, every seed.
     t0 = time.time()
-    actor = carry.agent.actor if online else None
+    actor = acting_params(carry.agent) if online else None
     ev = unpad(compiled(key, eval_tag, final_eval, ctx, actor)(ctx, actor))
     timing["final_eval"] = time.time() - t0
     timing["total"] = time.time() - t_start

@@ -65,7 +65,6 @@ class Table(NamedTuple):
     rows: tuple
 
 
-NOT_YET = "not implemented yet"
 # No such weights can be downloaded here; a user's run them with --encoder-weights PATH
 # (fish_jax.encoder_weights) on the task by experiments.run.
 NEEDS_WEIGHTS = "needs your weights"
@@ -100,8 +99,8 @@ TABLES = {t.key: t for t in (
           ("bagel_flip", "bill_pick"), (
         Row("fixed, without the base action", "fish", ("ddpg.use_base_action=false",),
             paper={"bagel_flip": .6, "bill_pick": .1}),
-        Row("fine-tuned online, with the base action", "fish", paper={"bagel_flip": .9, "bill_pick": .0},
-            missing=NOT_YET),
+        Row("fine-tuned online, with the base action", "fish", ("finetune_encoder=true",),
+            paper={"bagel_flip": .9, "bill_pick": .0}),
         Row("fixed, with the base action (FISH)", "fish", (), paper={"bagel_flip": .9, "bill_pick": .8}))),
 )}
 

@@ -91,6 +91,8 @@ class AgentState(NamedTuple):
     actor_opt: Any
     critic_opt: Any
     updates: jax.Array
+    encoder: Any = None  # an encoder trained through the critic's loss (update's `features`), or None
+    encoder_opt: Any = None
 
 
 def networks(config: DDPGConfig, action_dim: int):
@@ -125,13 +127,16 @@ def _optimizers(config: DDPGConfig):
     return adam(config.actor_lr), adam(config.critic_lr)
 
 
-def agent_init(rng, config: DDPGConfig, feat_dim: int, action_dim: int) -> AgentState:
+def agent_init(rng, config: DDPGConfig, feat_dim: int, action_dim: int, encoder=None) -> AgentState:
+    """Fresh actor and critic on `feat_dim`-d features; `encoder`: parameters to train through
+    the critic's loss (at the critic's learning rate), or None."""
     actor, critic = networks(config, action_dim)
     ka, kc = jax.random.split(rng)
     z, a = jnp.zeros((1, feat_dim)), jnp.zeros((1, action_dim))
     pa, pc = actor.init(ka, z, a), critic.init(kc, z, a, a)
     opt_a, opt_c = _optimizers(config)
-    return AgentState(pa, pc, pc, opt_a.init(pa), opt_c.init(pc), jnp.zeros((), jnp.int32))
+    enc_opt = None if encoder is None else opt_c.init(encoder)
+    return AgentState(pa, pc, pc, opt_a.init(pa), opt_c.init(pc), jnp.zeros((), jnp.int32), encoder, enc_opt)
 
 
 def clipped_noise(eps, std, clip):
@@ -165,32 +170,53 @@ def act(config: DDPGConfig, actor_params, z, a_b, mask, rng=None, std=None, eps=
     return a_r, jnp.clip(a_b + config.offset_scale * a_r, -1.0, 1.0)
 
 
-def update(config: DDPGConfig, state: AgentState, batch, mask, rng):
-    """One critic update, one (gated) actor update and a soft target update; returns (state, metrics)."""
+def update(config: DDPGConfig, state: AgentState, batch, mask, rng, features=None):
+    """One critic update, one (gated) actor update and a soft target update; returns (state, metrics).
+
+    `features`: None (the agent reads `batch.z` and `batch.next_z`), or, for an agent with an
+    encoder, `features(encoder_params, next: bool, rng) -> [B, F]`, the batch's frames (or the
+    next frames) through it.  The encoder then trains through the critic's loss; the target
+    and the actor read its features detached, as in DrQ-v2."""
     actor, critic = networks(config, batch.a_b.shape[-1])
     opt_a, opt_c = _optimizers(config)
     k1, k2 = jax.random.split(rng)
+    z, next_z = batch.z, batch.next_z
+    if features is not None:
+        k_obs, k_next = jax.random.split(jax.random.fold_in(rng, 1))
+        next_z = jax.lax.stop_gradient(features(state.encoder, True, k_next))
 
-    next_a_r = actor.apply(state.actor, batch.next_z, batch.next_a_b)
+    next_a_r = actor.apply(state.actor, next_z, batch.next_a_b)
     next_a_r = jnp.clip(next_a_r + explore_noise(k1, next_a_r.shape, config.std, config.std_clip), -1, 1) * mask
-    tq1, tq2 = critic.apply(state.critic_target, batch.next_z, batch.next_a_b, next_a_r)
+    tq1, tq2 = critic.apply(state.critic_target, next_z, batch.next_a_b, next_a_r)
     target = jax.lax.stop_gradient(batch.reward + batch.discount * jnp.minimum(tq1, tq2))
 
-    def critic_loss(p):
-        q1, q2 = critic.apply(p, batch.z, batch.a_b, batch.a_r)
+    def critic_loss(p, z):
+        q1, q2 = critic.apply(p, z, batch.a_b, batch.a_r)
         return jnp.mean((q1 - target) ** 2) + jnp.mean((q2 - target) ** 2), q1
 
-    (c_loss, q1), gc = jax.value_and_grad(critic_loss, has_aux=True)(state.critic)
+    encoder, encoder_opt = state.encoder, state.encoder_opt
+    if features is None:
+        (c_loss, q1), gc = jax.value_and_grad(critic_loss, has_aux=True)(state.critic, z)
+    else:
+        def with_encoder(p):
+            zs = features(p[1], False, k_obs)
+            c, q1 = critic_loss(p[0], zs)
+            return c, (q1, zs)
+
+        (c_loss, (q1, z)), (gc, ge) = jax.value_and_grad(with_encoder, has_aux=True)((state.critic, encoder))
+        z = jax.lax.stop_gradient(z)
+        upd, encoder_opt = opt_c.update(ge, encoder_opt, encoder)
+        encoder = optax.apply_updates(encoder, upd)
     upd, critic_opt = opt_c.update(gc, state.critic_opt, state.critic)
     critic_params = optax.apply_updates(state.critic, upd)
 
     def actor_loss(p):
-        mu = actor.apply(p, batch.z, batch.a_b)
+        mu = actor.apply(p, z, batch.a_b)
         a_r = jnp.clip(mu + explore_noise(k2, mu.shape, config.std, config.std_clip), -1, 1) * mask
-        q = jnp.minimum(*critic.apply(critic_params, batch.z, batch.a_b, a_r))
+        q = jnp.minimum(*critic.apply(critic_params, z, batch.a_b, a_r))
         if config.offset_reg <= 0:
             return -jnp.mean(q), jnp.zeros(())
-        q_base = jnp.minimum(*critic.apply(critic_params, batch.z, batch.a_b, jnp.zeros_like(a_r)))
+        q_base = jnp.minimum(*critic.apply(critic_params, z, batch.a_b, jnp.zeros_like(a_r)))
         lam = jax.lax.stop_gradient(jnp.mean(q_base > q))
         nll_zero = jnp.mean(jnp.sum((mu * mask) ** 2, -1)) / (2 * jnp.maximum(config.std, 1e-3) ** 2)
         return -(1 - lam) * jnp.mean(q) + lam * config.offset_reg * nll_zero, lam
@@ -203,7 +229,8 @@ def update(config: DDPGConfig, state: AgentState, batch, mask, rng):
     target_params = jax.tree.map(lambda t, p: (1 - config.tau) * t + config.tau * p,
                                  state.critic_target, critic_params)
     new_state = AgentState(pick(actor_new, state.actor), critic_params, target_params,
-                           pick(actor_opt_new, state.actor_opt), critic_opt, state.updates + 1)
+                           pick(actor_opt_new, state.actor_opt), critic_opt, state.updates + 1,
+                           encoder, encoder_opt)
     metrics = {"critic_loss": c_loss, "actor_loss": a_loss, "q": jnp.mean(q1), "target_q": jnp.mean(target),
                "q_filter": q_filter}
     return new_state, metrics

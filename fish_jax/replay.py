@@ -9,7 +9,8 @@ windows along time without knowing where episodes end.
 Stored per episode: features z [T+1, D] of frames o_0..o_T, base actions a_b [T+1, A]
 (evaluated at every frame, the last included), residuals a_r [T, A] and rewards r [T]
 (r_t credited to the action at o_t, computed on o_{t+1}); for an agent that trains its
-encoder online (fish_jax.rot), the frames themselves too (uint8 [T+1, H, W, C]).
+encoder online (fish_jax.rot, FISH with `finetune_encoder`), the frames themselves too
+(uint8 [T+1, H, W, C]) and the episode's nearest demo, and samples carry their steps.
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ class Replay(NamedTuple):
     insert: jax.Array  # int32 next slot
     size: jax.Array  # int32 episodes stored
     frames: jax.Array | None = None  # uint8 [E, T+1, H, W, C], or None (features only)
+    demo_idx: jax.Array | None = None  # int32 [E], each episode's nearest demo (with frames)
 
 
 class Batch(NamedTuple):
@@ -39,6 +41,9 @@ class Batch(NamedTuple):
     next_a_b: jax.Array
     obs: jax.Array | None = None  # the frames at z and next_z (a replay with frames)
     next_obs: jax.Array | None = None
+    t: jax.Array | None = None  # the steps of z and next_z in their episode, and its demo (with frames)
+    next_t: jax.Array | None = None
+    demo_idx: jax.Array | None = None
 
 
 def replay_init(capacity_episodes: int, episode_length: int, feat_dim: int, action_dim: int,
@@ -46,14 +51,17 @@ def replay_init(capacity_episodes: int, episode_length: int, feat_dim: int, acti
     """An empty replay; `frame_shape` (H, W, C) stores each episode's uint8 frames too."""
     e, t = capacity_episodes, episode_length
     frames = None if frame_shape is None else jnp.zeros((e, t + 1) + tuple(frame_shape), jnp.uint8)
+    demo_idx = None if frame_shape is None else jnp.zeros((e,), jnp.int32)
     return Replay(feats=jnp.zeros((e, t + 1, feat_dim)), base=jnp.zeros((e, t + 1, action_dim)),
                   residual=jnp.zeros((e, t, action_dim)), reward=jnp.zeros((e, t)),
-                  insert=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32), frames=frames)
+                  insert=jnp.zeros((), jnp.int32), size=jnp.zeros((), jnp.int32), frames=frames,
+                  demo_idx=demo_idx)
 
 
-def replay_add(buf: Replay, feats, base, residual, reward, frames=None) -> Replay:
+def replay_add(buf: Replay, feats, base, residual, reward, frames=None, demo_idx=None) -> Replay:
     """Add a batch of P whole episodes (leading axis P), overwriting the oldest when full;
-    `frames` [P, T+1, H, W, C] goes with them in a replay made with a frame shape."""
+    `frames` [P, T+1, H, W, C] goes with them in a replay made with a frame shape, and
+    `demo_idx` [P] (default 0) with them: what a view of re-encoded frames may compare with."""
     cap = buf.feats.shape[0]
     p = feats.shape[0]
     if (frames is None) != (buf.frames is None):
@@ -62,7 +70,9 @@ def replay_add(buf: Replay, feats, base, residual, reward, frames=None) -> Repla
     return Replay(feats=buf.feats.at[slots].set(feats), base=buf.base.at[slots].set(base),
                   residual=buf.residual.at[slots].set(residual), reward=buf.reward.at[slots].set(reward),
                   insert=(buf.insert + p) % cap, size=jnp.minimum(buf.size + p, cap),
-                  frames=None if frames is None else buf.frames.at[slots].set(frames))
+                  frames=None if frames is None else buf.frames.at[slots].set(frames),
+                  demo_idx=None if frames is None else buf.demo_idx.at[slots].set(
+                      jnp.zeros((p,), jnp.int32) if demo_idx is None else demo_idx))
 
 
 def nstep_window(rewards: jax.Array, t: jax.Array, n: int, gamma: float):
@@ -88,4 +98,6 @@ def replay_sample(buf: Replay, rng: jax.Array, batch_size: int, n: int, gamma: f
     return Batch(z=buf.feats[ep, t], a_b=buf.base[ep, t], a_r=buf.residual[ep, t],
                  reward=ret * reward_scale, discount=disc, next_z=buf.feats[ep, nxt],
                  next_a_b=buf.base[ep, nxt], obs=None if frames is None else frames[ep, t],
-                 next_obs=None if frames is None else frames[ep, nxt])
+                 next_obs=None if frames is None else frames[ep, nxt],
+                 t=None if frames is None else t, next_t=None if frames is None else nxt,
+                 demo_idx=None if frames is None else buf.demo_idx[ep])

@@ -31,7 +31,7 @@ from flax import struct
 from fish_jax import base as base_lib
 from fish_jax import ddpg, rot
 from fish_jax.bc import BCPolicy, pretrain_bc
-from fish_jax.encoder import HEADS, encoder_feature_dim
+from fish_jax.encoder import HEADS, encoder_feature_dim, random_shift
 from fish_jax.encoder_weights import load_encoder_params
 from fish_jax.object_location import first_frame_object_keypoints, keypoint_pixel
 from fish_jax.ot import COSTS, auto_reward_scale, ot_rewards
@@ -203,6 +203,11 @@ class TrainConfig:
     rot_std_clip: float = 0.3
     rot_bc_weight: float = 0.03
     disc_penalty: float = 10.0
+    # FISH with the residual's own copy of the BC encoder trained through the critic's loss
+    # (the paper's "encoder not fixed"); the base and the OT reward keep the frozen encoder.
+    # Its updates re-encode `finetune_batch` replay frames (the encoder's backward sets the cost).
+    finetune_encoder: bool = struct.field(pytree_node=False, default=False)
+    finetune_batch: int = struct.field(pytree_node=False, default=64)
 
     @property
     def rounds(self) -> int:
@@ -246,9 +251,9 @@ class Program(NamedTuple):
     pretrain: Callable  # (rng, progress=None) -> (bc_params, bc_losses); progress(step): bc.pretrain_bc
     init: Callable  # (rng, bc_params) -> (carry, context)
     rounds: Callable  # (carry, context, n, start=0) -> (carry, metrics stacked over n rounds)
-    evaluate: Callable  # (context, actor_params | None, placements, with_frames=False) -> dict
+    evaluate: Callable  # (context, acting_params(agent) | None, placements, with_frames=False) -> dict
     train: Callable  # rng -> (final carry, metrics)
-    # (context, actor_params | None, placements, rng | None, with_frames=False) -> episode dict
+    # (context, acting_params(agent) | None, placements, rng | None, with_frames=False) -> episode dict
     # (z, a_b, a_r, dense, success, ...); rng None: deterministic, else exploration noise
     rollout: Callable
     rewards: Callable  # (context, episode dict) -> per-step rewards [P, T] (OT or oracle, unscaled)
@@ -266,6 +271,13 @@ def offset_mask(guidance: str, env_fns: EnvFns) -> np.ndarray:
     if guidance == "unguided":
         return np.ones_like(guided)
     raise ConfigError(f"unknown guidance {guidance!r}; valid: {', '.join(GUIDANCE)}")
+
+
+def acting_params(agent):
+    """What `Program.rollout` and `evaluate` act with for a phase-2 agent: its actor's
+    parameters, with the fine-tuned encoder's beside them (finetune_encoder)."""
+    encoder = getattr(agent, "encoder", None)
+    return agent.actor if encoder is None else {"actor": agent.actor, "encoder": encoder}
 
 
 def base_kind_of(config: TrainConfig) -> str:
@@ -311,6 +323,12 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"the interleaved schedule needs seed_frames >= one round's frames "
                           f"({config.parallel_envs} x {env_fns.episode_length} = {round_frames}, got "
                           f"{config.seed_frames}): the reward scale is set from the first round's returns")
+    finetune = config.finetune_encoder
+    if finetune and (config.method != "fish" or config.schedule != "rounds" or config.encoder == "identity"):
+        raise ConfigError("finetune_encoder is FISH's (method fish) with a BC encoder (not 'identity') and the rounds "
+                          f"schedule; got method={config.method!r}, encoder={config.encoder!r}, "
+                          f"schedule={config.schedule!r}")
+    with_frames = rot_agent or finetune  # the agent reads frames: its replay keeps them
     identity = config.encoder == "identity"
     if identity:
         if "bc" in (config.method, config.base) or rot_agent:
@@ -450,11 +468,12 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         # the noise's start (unused by the deterministic policy, rng=None)
         n = placements.shape[0]
         eps0 = jnp.zeros((n, A)) if rng is None else jax.random.normal(jax.random.fold_in(key, T), (n, A))
-        return (states, z0, key, eps0, frames0 if rot_agent else None), demo_idx
+        return (states, z0, key, eps0, frames0 if with_frames else None), demo_idx
 
-    def env_step(ctx, demo_idx, actor_params, explore, with_frames, carry, t):
+    def env_step(ctx, demo_idx, actor_params, explore, keep_frames, carry, t):
         """Act at step t (base action + residual, with exploration noise if `explore`; the base alone
-        if actor_params is None; ROT's agent: its action, a_r, from the frames) and step the envs
+        if actor_params is None; ROT's agent: its action, a_r, from the frames; the fine-tuned
+        encoder's residual: from the frames through it) and step the envs
         -> (carry, (z, a_b, a_r, dense, frames | None))."""
         states, z, key, eps, frame = carry
         key, k = jax.random.split(key)
@@ -465,6 +484,10 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
             a_r, a = (a_b if rot_agent else jnp.zeros_like(a_b)), a_b
         elif rot_agent:
             a = a_r = rot.act(rcfg, model, actor_params, frame, eps if explore else None)
+        elif finetune:
+            z_own = rot.encode(model, actor_params["encoder"], frame)
+            a_r, a = ddpg.act(dcfg, actor_params["actor"], agent_view(ctx, z_own, t, demo_idx), a_b, mask,
+                              eps=eps if explore else None)
         else:
             a_r, a = ddpg.act(dcfg, actor_params, agent_view(ctx, z, t, demo_idx), a_b, mask,
                               eps=eps if explore else None)
@@ -472,8 +495,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         frames = jax.vmap(env_fns.obs)(states)
         z_next = encode(ctx.bc, frames)
         dense = jax.vmap(env_fns.dense_reward)(states)
-        return ((states, z_next, key, eps, frames if rot_agent else None),
-                (z, a_b, a_r, dense, frames if with_frames else None))
+        return ((states, z_next, key, eps, frames if with_frames else None),
+                (z, a_b, a_r, dense, frames if keep_frames else None))
 
     def episode_end(ctx, demo_idx, carry, steps, frames0=None):
         """The scanned steps [T, P, ...] -> the episode dict (per episode, z and a_b with the last frame's)."""
@@ -522,9 +545,10 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         if rot_agent:  # the replay keeps the frames (the encoder trains) and the frozen z (RDAC's input)
             agent = rot.agent_init(k_agent, rcfg, model, bc_params, config.feature_dim, config.feature_dim)
             replay = replay_init(capacity, T, config.feature_dim, A, frame_shape=demo_pixels.shape[-3:])
-        else:
-            agent = ddpg.agent_init(k_agent, dcfg, agent_dim, A)
-            replay = replay_init(capacity, T, agent_dim, A)
+        else:  # the fine-tuned encoder starts as BC's; its replay keeps the frames
+            own = bc_params["params"]["encoder"] if finetune else None
+            agent = ddpg.agent_init(k_agent, dcfg, agent_dim, A, encoder=own)
+            replay = replay_init(capacity, T, agent_dim, A, frame_shape=demo_pixels.shape[-3:] if finetune else None)
         carry = Carry(k_run, agent, replay,
                       jnp.zeros(()), jnp.zeros((), jnp.int32), jnp.zeros((), jnp.int32),
                       jnp.zeros((), jnp.int32))
@@ -546,6 +570,15 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                 i = jax.random.randint(k_demo, (rcfg.ddpg.batch_size,), 0, demo_obs_flat.shape[0])
                 demo_z = ctx.demo_feats[:, :T].reshape(-1, ctx.demo_feats.shape[-1])[i] if rdac else None
                 a2, m = rot.update(rcfg, model, a, batch, demo_obs_flat[i], demo_actions_flat[i], kb, demo_z)
+            elif finetune:
+                batch = replay_sample(replay, ka, config.finetune_batch, dcfg.n_step, dcfg.gamma, scale)
+
+                def features(enc, nxt, k):  # the agent's view of the batch's frames through `enc`
+                    frames, t = (batch.next_obs, batch.next_t) if nxt else (batch.obs, batch.t)
+                    z = rot.encode(model, enc, random_shift(k, frames, config.bc_pad))
+                    return agent_view(ctx, z, t, batch.demo_idx)
+
+                a2, m = ddpg.update(dcfg, a, batch, mask, kb, features)
             else:
                 batch = replay_sample(replay, ka, dcfg.batch_size, dcfg.n_step, dcfg.gamma, scale)
                 a2, m = ddpg.update(dcfg, a, batch, mask, kb)
@@ -556,8 +589,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     # -- phase 2: a round is collect -> relabel -> learn ------------------------------------
     def collect(ctx, agent, placements, rng):
         """P episodes in parallel with the agent's exploring actor -> the episode dict (with the
-        frames for ROT's agent, whose replay keeps them)."""
-        return rollout(ctx, agent.actor, placements, rng, with_frames=rot_agent)
+        frames for an agent that reads them: its replay keeps them)."""
+        return rollout(ctx, acting_params(agent), placements, rng, with_frames=with_frames)
 
     def relabel(ctx, ep, c: Carry):
         """-> the episode's rewards [P, T] (OT or oracle, unscaled; RDAC: the discriminator's), the
@@ -585,7 +618,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         placements = env_fns.sample_placements(k_place, P)
         ep = collect(ctx, c.agent, placements, k_roll)
         rewards, scale, views = relabel(ctx, ep, c)
-        replay = replay_add(c.replay, views, ep["a_b"], ep["a_r"], rewards, ep.get("frames") if rot_agent else None)
+        replay = replay_add(c.replay, views, ep["a_b"], ep["a_r"], rewards, ep.get("frames") if with_frames else None,
+                            ep["demo_idx"] if finetune else None)
         agent, losses = learn(ctx, c.agent, replay, scale, r, jax.random.split(k_upd, updates_per_round))
         return end_round(ctx, c, r, rng, ep, rewards, scale, replay, agent, losses)
 
@@ -618,7 +652,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
 
         def step(carry, t):
             env_carry, agent, losses = carry
-            env_carry, out = env_step(ctx, demo_idx, agent.actor, True, False, env_carry, t)
+            env_carry, out = env_step(ctx, demo_idx, acting_params(agent), True, False, env_carry, t)
             agent, losses = updates_due(agent, losses, t)
             return (env_carry, agent, losses), out
 
@@ -635,9 +669,9 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         frames = c.frames + P * T
         updates = c.updates + updates_allowed(r)
         skipped = lambda: jax.tree.map(lambda x: jnp.full_like(x, jnp.nan),
-                                       jax.eval_shape(evaluate, ctx, agent.actor, eval_placements))
+                                       jax.eval_shape(evaluate, ctx, acting_params(agent), eval_placements))
         ev = skipped() if config.eval_every == 0 else jax.lax.cond(  # 0: no evaluation in the rounds' program
-            (r + 1) % config.eval_every == 0, lambda: evaluate(ctx, agent.actor, eval_placements), skipped)
+            (r + 1) % config.eval_every == 0, lambda: evaluate(ctx, acting_params(agent), eval_placements), skipped)
         metrics = {"frames": frames,
                    "updates": updates, "episode_return": returns.mean(),
                    "reward_scale": scale, "train_success": ep["success"].mean(),
@@ -650,7 +684,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                    "nonfinite": ~(jnp.isfinite(returns).all() & jnp.isfinite(ep["z"]).all()
                                   & jnp.isfinite(ep["a_r"]).all()
                                   & jax.tree.reduce(lambda a, b: a & jnp.isfinite(b).all(),
-                                                    agent.actor, jnp.asarray(True)))}
+                                                    acting_params(agent), jnp.asarray(True)))}
         return Carry(rng, agent, replay, scale, frames, updates, c.round + 1), metrics
 
     round_fn = interleaved_round if config.schedule == "interleaved" else one_round

@@ -516,7 +516,7 @@ def test_tables_list_every_cell_and_bad_flags(tmp_path, cache, capsys):
     tables.main(["--list", "--tasks", "peg_in_cup", "--runs", str(tmp_path), "--cache-dir", cache])
     lines = capsys.readouterr().out.splitlines()
     # 6 + 3 + 2 + 4 + 4 + 3 rows; semi-guided is guided on peg-in-cup: the same folder
-    assert len(lines) == 22 and sum("cannot run" in l for l in lines) == 4  # 3 weights, the online encoder
+    assert len(lines) == 22 and sum("cannot run" in l for l in lines) == 3  # the 3 internet encoders' weights
     fish = os.path.join(str(tmp_path), "peg_in_cup", "fish")
     assert [l.split()[0] for l in lines if l.endswith(fish)] == ["methods", "guidance", "guidance", "offset_reg",
                                                                   "base", "pretrained", "encoder"]
@@ -544,6 +544,20 @@ def test_the_baselines_run_end_to_end(tmp_path, cache, method):
     assert res["reward"] == ("discriminator" if method == "rdac" else "ot")
     with open(os.path.join(out, "config.json")) as f:
         assert json.load(f)["bc_steps"] == (0 if method == "irl" else 5)
+
+
+@pytest.mark.slow
+def test_fish_with_the_encoder_fine_tuned_runs_end_to_end(tmp_path, cache):
+    """The encoder-fine-tuned ablation at the tiny size: its rounds' updates run and the final
+    evaluation acts through the fine-tuned encoder (tests/test_finetune.py checks the pieces)."""
+    out = str(tmp_path / "finetune")
+    res = main(TINY + ["--set", "finetune_encoder=true", "--set", "finetune_batch=8", "--no-media", "--out", out,
+                       "--cache-dir", cache])
+    h = _history(out)
+    assert [r["updates"][0] for r in h] == [0, 20, 40] and all(np.isfinite(h[-1]["critic_loss"]))
+    assert len(res["success_per_seed"]) == 2 and 0 <= res["success_mean"] <= 1
+    with open(os.path.join(out, "config.json")) as f:
+        assert json.load(f)["finetune_encoder"] is True
 
 
 def test_a_rows_aggregate_says_when_it_misses_tasks():
