@@ -28,7 +28,8 @@ def test_bench_quick_seeds_devices_and_rot(tmp_path):
     from experiments.benchmarks.bench import main
     main(["--quick", "--out", str(tmp_path), "--only", "seeds,devices,rot"])
     data = json.loads((tmp_path / "benchmarks_quick.json").read_text())
-    assert all(v["median"] > 0 for v in data["rot"]["ms_per_update"].values())
+    rot = data["rot"]["ms_per_update"]  # ROT, FISH on features, FISH with the encoder fine-tuned
+    assert len(rot) == 3 and all(v["median"] > 0 for v in rot.values())
     assert data["seeds"]["by_S"]["2"]["vmapped_s"]["median"] > 0
     assert data["seeds"]["by_S"]["2"]["two_groups_on_threads_s"]["median"] > 0
     assert data["devices"]["phase1"]["two_devices_s"]["median"] > 0 or data["devices"]["cores"] < 2

@@ -352,11 +352,13 @@ def bench_round(quick: bool) -> dict:
 
 def bench_rot(quick: bool) -> dict:
     """ROT's update (fish_jax.rot: the encoder's forward and backward on the replay's frames)
-    at its batch and the authors', beside FISH's update on features; peg-in-cup, the CLI's recipe."""
+    at its batch and the authors', beside FISH's update on features and FISH's with the
+    encoder fine-tuned online; peg-in-cup, the CLI's recipe."""
     import envs
     from experiments import common
     from fish_jax import ddpg, rot
     from fish_jax.replay import replay_add, replay_init, replay_sample
+    from fish_jax.encoder import random_shift
     from fish_jax.train import bc_policy, scale_action_tiles
     env = envs.make("peg_in_cup")
     cfg = _cli_config(env, quick, bc_steps=0, bc_batch=8)
@@ -391,6 +393,21 @@ def bench_rot(quick: bool) -> dict:
     jax.block_until_ready(fupd(fagent, jax.random.PRNGKey(5)))
     res["ms_per_update"][f"FISH, batch {dcfg.batch_size} (features)"] = _per(
         timed(lambda: jax.block_until_ready(fupd(fagent, jax.random.PRNGKey(5))), reps), n_upd)
+    # FISH with the encoder fine-tuned online (finetune_encoder): its batch's frames re-encoded
+    # (the agent's view here is z beside itself, the deviation view's width and its cost)
+    tb = 8 if quick else cfg.finetune_batch
+    view = lambda enc, nxt, k, b: jnp.tile(rot.encode(model, enc, random_shift(k, b.next_obs if nxt else b.obs,
+                                                                                 cfg.bc_pad)), 2)
+
+    def tuned(a, ks):
+        b = replay_sample(buf, ks[0], tb, 3, 0.99)
+        return ddpg.update(dcfg, a, b, mask, ks[1], lambda enc, nxt, k: view(enc, nxt, k, b))[0]
+
+    tupd = _scanned_updates(tuned, n_upd)
+    tagent = ddpg.agent_init(jax.random.PRNGKey(4), dcfg, F, A, encoder=params["params"]["encoder"])
+    jax.block_until_ready(tupd(tagent, jax.random.PRNGKey(5)))
+    res["ms_per_update"][f"FISH, encoder fine-tuned, batch {tb}"] = _per(
+        timed(lambda: jax.block_until_ready(tupd(tagent, jax.random.PRNGKey(5))), reps), n_upd)
     return res
 
 
@@ -552,7 +569,7 @@ def markdown(results: dict, notes: str = "") -> str:
         L += ["", "Compiles not counted.", ""]
     ro = results.get("rot")
     if ro:
-        L += [f"## ROT's update vs FISH's, peg-in-cup, the fish recipe's encoder, ms per update "
+        L += [f"## ROT's update vs FISH's (its encoder fixed or fine-tuned), peg-in-cup, the fish recipe's encoder, ms per update "
               f"({ro['updates_timed']} updates per repetition)", "", "| update | ms |", "|---|---|"]
         L += [f"| {k} | {fmt(v)} |" for k, v in ro["ms_per_update"].items()]
         L.append("")
