@@ -500,6 +500,9 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
     assert rows["open-loop"]["cells"]["peg_in_cup"] is None and rows["FISH"]["cells"]["peg_in_cup"] is not None
     last = tables.main(argv)
     assert "1 done, 1 to run" in capsys.readouterr().err and os.path.getmtime(metrics) > stamp
+    numbers = lambda s: [{t: c and (c["per_seed"], c["mean"], c["ci95"]) for t, c in r["cells"].items()}
+                         for r in s["methods"]["rows"]]
+    assert numbers(last) == numbers(summary)  # the cell run again: the same table (deterministic)
     for method in ("fish", "openloop"):  # the kept copies are the runs' own files
         for name in ("config.json", "metrics.json"):
             with open(os.path.join(runs, "peg_in_cup", method, name)) as a, \
