@@ -405,7 +405,7 @@ def main(argv=None) -> dict:
         for (key, label, task), c in cells.items():
             missing = next(r.missing for r in TABLES[key].rows if r.label == label)
             state = (f"cannot run: {missing}" if missing else "not run (--methods)") if c is None \
-                else f"{todo[c.out][1]:8s} {c.out}"
+                else f"{todo[c.out][1]:8s} {finished_folder(c) or c.out}"
             print(f"{key:11s} {label:40s} {task:20s} {state}")
         return {}
     unfinished = [(c, s) for c, s in todo.values() if s != "done"]

@@ -469,8 +469,8 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
     runs, out = str(tmp_path / "runs"), str(tmp_path / "out")
     argv = ["--quick", "--tables", "methods", "--tasks", "peg_in_cup", "--methods", "fish,openloop", "--runs", runs,
             "--out", out, "--cache-dir", cache]
-    summary = tables.main(argv)
-    rows = {r["label"]: r for r in summary["methods"]["rows"]}
+    first = tables.main(argv)
+    rows = {r["label"]: r for r in first["methods"]["rows"]}
     for label, method in (("open-loop", "openloop"), ("FISH", "fish")):
         with open(os.path.join(runs, "peg_in_cup", method, "metrics.json")) as f:
             m = json.load(f)
@@ -502,7 +502,7 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
     assert "1 done, 1 to run" in capsys.readouterr().err and os.path.getmtime(metrics) > stamp
     numbers = lambda s: [{t: c and (c["per_seed"], c["mean"], c["ci95"]) for t, c in r["cells"].items()}
                          for r in s["methods"]["rows"]]
-    assert numbers(last) == numbers(summary)  # the cell run again: the same table (deterministic)
+    assert numbers(last) == numbers(first)  # the cell run again: the same table (deterministic)
     for method in ("fish", "openloop"):  # the kept copies are the runs' own files
         for name in ("config.json", "metrics.json"):
             with open(os.path.join(runs, "peg_in_cup", method, name)) as a, \
