@@ -8,9 +8,9 @@ Each cell is one row (a method, or FISH with an ablation's override) on one task
 `experiments.run` run over the seeds on the task's fixed evaluation placements, in
 `--runs/<task>/<row>`.  The matrix is resumable: a finished cell (its metrics.json made
 with the same config) is read, never recomputed; an interrupted one resumes from its
-checkpoint.  A finished cell's config.json and metrics.json are also kept beside the
-tables, in `--out/cells/<task>/<row>`, so that a checkout without the run folders reads
-them too.  Cells whose configs are equal are one run (FISH's row in the methods table
+checkpoint.  A finished cell's config.json and metrics.json (and its history.json) are
+also kept beside the tables, in `--out/cells/<task>/<row>`, so that a checkout without the
+run folders reads them too.  Cells whose configs are equal are one run (FISH's row in the methods table
 is the guided row of the guidance table), and every cell of a recipe shares the phase-1
 cache (`--cache-dir`).  Cells skip the reward check and the media (`experiments.run`
 gives both).
@@ -187,7 +187,8 @@ def plan(tables, tasks, seeds: str, runs_dir: str, cache_dir: str, quick: bool =
     return cells
 
 
-KEPT_FILES = ("config.json", "metrics.json")
+KEPT_FILES = ("config.json", "metrics.json")  # what a finished cell is
+KEPT_TOO = ("history.json",)  # kept beside them where the run wrote it (its per-round curve)
 
 
 def _finished_in(folder, record) -> bool:
@@ -220,12 +221,13 @@ def cell_state(cell: Cell) -> str:
 
 
 def keep(cell: Cell) -> None:
-    """Copy a finished run's config.json and metrics.json to the cell's kept folder."""
+    """Copy a finished run's config.json, metrics.json and history.json to the cell's kept folder."""
     if cell.kept is None or not _finished_in(cell.out, cell.record):
         return
     os.makedirs(cell.kept, exist_ok=True)
-    for name in KEPT_FILES:
-        shutil.copyfile(os.path.join(cell.out, name), os.path.join(cell.kept, name))
+    for name in KEPT_FILES + KEPT_TOO:
+        if os.path.exists(os.path.join(cell.out, name)):
+            shutil.copyfile(os.path.join(cell.out, name), os.path.join(cell.kept, name))
 
 
 def run_cell(cell: Cell, state: str) -> None:

@@ -504,7 +504,7 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
                          for r in s["methods"]["rows"]]
     assert numbers(last) == numbers(first)  # the cell run again: the same table (deterministic)
     for method in ("fish", "openloop"):  # the kept copies are the runs' own files
-        for name in ("config.json", "metrics.json"):
+        for name in ("config.json", "metrics.json", "history.json"):
             with open(os.path.join(runs, "peg_in_cup", method, name)) as a, \
                     open(os.path.join(out, "cells", "peg_in_cup", method, name)) as b:
                 assert json.load(a) == json.load(b)
