@@ -503,8 +503,8 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
     numbers = lambda s: [{t: c and (c["per_seed"], c["mean"], c["ci95"]) for t, c in r["cells"].items()}
                          for r in s["methods"]["rows"]]
     assert numbers(last) == numbers(first)  # the cell run again: the same table (deterministic)
-    for method in ("fish", "openloop"):  # the kept copies are the runs' own files
-        for name in ("config.json", "metrics.json", "history.json"):
+    for method in ("fish", "openloop"):  # the kept copies are the runs' own files (open-loop has no history)
+        for name in ("config.json", "metrics.json") + (("history.json",) if method == "fish" else ()):
             with open(os.path.join(runs, "peg_in_cup", method, name)) as a, \
                     open(os.path.join(out, "cells", "peg_in_cup", method, name)) as b:
                 assert json.load(a) == json.load(b)
