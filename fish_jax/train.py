@@ -328,7 +328,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError("finetune_encoder is FISH's (method fish) with a BC encoder (not 'identity') and the rounds "
                           f"schedule; got method={config.method!r}, encoder={config.encoder!r}, "
                           f"schedule={config.schedule!r}")
-    with_frames = rot_agent or finetune  # the agent reads frames: its replay keeps them
+    reads_frames = rot_agent or finetune  # the agent reads frames: its replay keeps them
     identity = config.encoder == "identity"
     if identity:
         if "bc" in (config.method, config.base) or rot_agent:
@@ -468,7 +468,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         # the noise's start (unused by the deterministic policy, rng=None)
         n = placements.shape[0]
         eps0 = jnp.zeros((n, A)) if rng is None else jax.random.normal(jax.random.fold_in(key, T), (n, A))
-        return (states, z0, key, eps0, frames0 if with_frames else None), demo_idx
+        return (states, z0, key, eps0, frames0 if reads_frames else None), demo_idx
 
     def env_step(ctx, demo_idx, actor_params, explore, keep_frames, carry, t):
         """Act at step t (base action + residual, with exploration noise if `explore`; the base alone
@@ -495,7 +495,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         frames = jax.vmap(env_fns.obs)(states)
         z_next = encode(ctx.bc, frames)
         dense = jax.vmap(env_fns.dense_reward)(states)
-        return ((states, z_next, key, eps, frames if with_frames else None),
+        return ((states, z_next, key, eps, frames if reads_frames else None),
                 (z, a_b, a_r, dense, frames if keep_frames else None))
 
     def episode_end(ctx, demo_idx, carry, steps, frames0=None):
@@ -590,7 +590,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     def collect(ctx, agent, placements, rng):
         """P episodes in parallel with the agent's exploring actor -> the episode dict (with the
         frames for an agent that reads them: its replay keeps them)."""
-        return rollout(ctx, acting_params(agent), placements, rng, with_frames=with_frames)
+        return rollout(ctx, acting_params(agent), placements, rng, with_frames=reads_frames)
 
     def relabel(ctx, ep, c: Carry):
         """-> the episode's rewards [P, T] (OT or oracle, unscaled; RDAC: the discriminator's), the
@@ -618,7 +618,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         placements = env_fns.sample_placements(k_place, P)
         ep = collect(ctx, c.agent, placements, k_roll)
         rewards, scale, views = relabel(ctx, ep, c)
-        replay = replay_add(c.replay, views, ep["a_b"], ep["a_r"], rewards, ep.get("frames") if with_frames else None,
+        replay = replay_add(c.replay, views, ep["a_b"], ep["a_r"], rewards, ep.get("frames") if reads_frames else None,
                             ep["demo_idx"] if finetune else None)
         agent, losses = learn(ctx, c.agent, replay, scale, r, jax.random.split(k_upd, updates_per_round))
         return end_round(ctx, c, r, rng, ep, rewards, scale, replay, agent, losses)

@@ -516,7 +516,8 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
 
 def test_tables_list_every_cell_and_bad_flags(tmp_path, cache, capsys):
     from experiments import tables
-    tables.main(["--list", "--tasks", "peg_in_cup", "--runs", str(tmp_path), "--cache-dir", cache])
+    tables.main(["--list", "--tasks", "peg_in_cup", "--runs", str(tmp_path), "--out", str(tmp_path / "out"),
+                 "--cache-dir", cache])  # --out: not the repository's kept cells
     lines = capsys.readouterr().out.splitlines()
     # 6 + 3 + 2 + 4 + 4 + 3 rows; semi-guided is guided on peg-in-cup: the same folder
     assert len(lines) == 22 and sum("cannot run" in l for l in lines) == 3  # the 3 internet encoders' weights
