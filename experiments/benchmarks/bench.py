@@ -378,7 +378,6 @@ def bench_rot(quick: bool) -> dict:
 
         upd = _scanned_updates(lambda a, ks, rcfg=rcfg, batch=batch, demo_obs=demo_obs: rot.update(
             rcfg, model, a, replay_sample(buf, ks[0], batch, 3, 0.99), demo_obs, demo_act, ks[1])[0], n_upd)
-        jax.block_until_ready(upd(agent, jax.random.PRNGKey(3)))
         res["ms_per_update"][f"ROT, batch {batch}"] = _per(
             timed(lambda: jax.block_until_ready(upd(agent, jax.random.PRNGKey(3))), reps), n_upd)
     F = 2 * D  # FISH's agent sees the deviation view, twice z
@@ -390,7 +389,6 @@ def bench_rot(quick: bool) -> dict:
     fupd = _scanned_updates(lambda a, ks: ddpg.update(
         dcfg, a, replay_sample(fbuf, ks[0], dcfg.batch_size, 3, 0.99), mask, ks[1])[0], n_upd)
     fagent = ddpg.agent_init(jax.random.PRNGKey(4), dcfg, F, A)
-    jax.block_until_ready(fupd(fagent, jax.random.PRNGKey(5)))
     res["ms_per_update"][f"FISH, batch {dcfg.batch_size} (features)"] = _per(
         timed(lambda: jax.block_until_ready(fupd(fagent, jax.random.PRNGKey(5))), reps), n_upd)
     # FISH with the encoder fine-tuned online (finetune_encoder): its batch's frames re-encoded
@@ -405,7 +403,6 @@ def bench_rot(quick: bool) -> dict:
 
     tupd = _scanned_updates(tuned, n_upd)
     tagent = ddpg.agent_init(jax.random.PRNGKey(4), dcfg, F, A, encoder=params["params"]["encoder"])
-    jax.block_until_ready(tupd(tagent, jax.random.PRNGKey(5)))
     res["ms_per_update"][f"FISH, encoder fine-tuned, batch {tb}"] = _per(
         timed(lambda: jax.block_until_ready(tupd(tagent, jax.random.PRNGKey(5))), reps), n_upd)
     return res
