@@ -428,8 +428,9 @@ def main(argv=None) -> dict:
                       file=sys.stderr)
                 sys.exit(e.code)
         keep(c)
-    for c, _ in todo.values():  # cells finished by an earlier call, too
-        keep(c)
+    for c, state in todo.values():  # cells finished by an earlier call (those run above are kept)
+        if state == "done":
+            keep(c)
     finished = {out for out, (c, _) in todo.items() if cell_state(c) == "done"}  # --no-run: the others stay out
     results = {k: read_cell(c) for k, c in cells.items() if c is not None and c.out in finished}
     summary = summarize(cells, results)
