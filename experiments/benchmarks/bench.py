@@ -162,10 +162,8 @@ def bench_ot(quick: bool) -> dict:
         y = rng.normal(size=(n_demo, t, d)).astype(np.float32)
         xj, yj = jnp.asarray(x), jnp.asarray(y)
         f = jax.jit(jax.vmap(lambda a: ot_rewards(a, yj)))
-        jax.block_until_ready(f(xj))
         row = {"jax_ms_per_pair": _per(timed(lambda: jax.block_until_ready(f(xj)), reps), n_ep * n_demo)}
         f_ott = jax.jit(jax.vmap(lambda a: ot_rewards(a, yj, solver="ott")))
-        jax.block_until_ready(f_ott(xj))
         row["ott_solver_ms_per_pair"] = _per(timed(lambda: jax.block_until_ready(f_ott(xj)), reps), n_ep * n_demo)
         if pot is not None:
             costs = np.asarray(jax.vmap(lambda a: cosine_cost(a, yj))(xj), np.float64)
@@ -320,19 +318,16 @@ def bench_round(quick: bool) -> dict:
     # One compiled program for the round's rollout and the evaluation: the eval set is cut
     # or tiled to P placements (P = 10, the eval set's size, at the default sizes).
     rollout = jax.jit(lambda c, a, p: program.evaluate(c, a, p)["success"])
-    jax.block_until_ready(rollout(ctx, carry.agent.actor, placements))
     res["ms"]["rollout (physics + render + encode + base + actor)"] = _per(
         timed(lambda: jax.block_until_ready(rollout(ctx, carry.agent.actor, placements)), reps), 1)
     frames = jnp.zeros((P * (T + 1), env.image_size, env.image_size, 3), jnp.uint8)
     model = bc_policy(cfg, A)
     enc = jax.jit(lambda f: model.apply(bc, f, method=BCPolicy.encode))
-    jax.block_until_ready(enc(frames))
     res["ms"]["encode P x (T+1) frames (inside the rollout)"] = _per(
         timed(lambda: jax.block_until_ready(enc(frames)), reps), 1)
     feats = jax.random.normal(jax.random.PRNGKey(3), (P, T + 1, D))
     view = make_ot_view(cfg, ctx.roles)  # as the training round does
     ot = jax.jit(jax.vmap(lambda z: ot_rewards(view(z), view(ctx.demo_feats), cost=cfg.ot_cost)[0]))
-    jax.block_until_ready(ot(feats))
     res["ms"]["OT rewards, P episodes"] = _per(timed(lambda: jax.block_until_ready(ot(feats)), reps), 1)
     agent_feats = jax.random.normal(jax.random.PRNGKey(5), (P, T + 1, F))
     buf = replay_add(replay_init(P, T, F, A), agent_feats, jnp.zeros((P, T + 1, A)), jnp.zeros((P, T, A)),
@@ -341,7 +336,6 @@ def bench_round(quick: bool) -> dict:
 
     upd = _scanned_updates(lambda a, ks: ddpg.update(
         dcfg, a, replay_sample(buf, ks[0], dcfg.batch_size, dcfg.n_step, dcfg.gamma), mask, ks[1])[0], n_upd)
-    jax.block_until_ready(upd(carry.agent, jax.random.PRNGKey(4)))
     res["ms"][f"{n_upd} DDPG updates (batch {dcfg.batch_size}, width {dcfg.hidden})"] = _per(
         timed(lambda: jax.block_until_ready(upd(carry.agent, jax.random.PRNGKey(4))), reps), 1)
     eval_p = jnp.resize(jnp.asarray(env.eval_placements), (P, env.eval_placements.shape[1]))
