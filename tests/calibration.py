@@ -50,12 +50,16 @@ def replay_policy(env, demos):
     return jax.jit(jax.vmap(run, in_axes=(0, None)))
 
 
-def c_replay(env, placement, actions):
-    """MuJoCo C's replay of `actions` at `placement` (a mocap xy placement): the tip site's
-    and the joints' trajectories [T+1, 3], [T+1, nq]."""
+def c_replay(env, placement, actions, set_placement=None):
+    """MuJoCo C's replay of `actions` at `placement` (by default a mocap xy placement;
+    `set_placement(data, placement)` for another kind): the tip site's and the joints'
+    trajectories [T+1, 3], [T+1, nq]."""
     m = env.mj_model
     d = mujoco.MjData(m)
-    d.mocap_pos[0, :2] = np.asarray(placement)
+    if set_placement is None:
+        d.mocap_pos[0, :2] = np.asarray(placement)
+    else:
+        set_placement(d, np.asarray(placement))
     mujoco.mj_forward(m, d)
     tips, qpos = [d.site_xpos[0].copy()], [d.qpos.copy()]
     lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
