@@ -1,7 +1,7 @@
-"""The xArm-like gantry arm that peg-in-cup and key insertion share: the placed object is
-the scene's first mocap body, set on the table at the placement's xy; an action in
-[-1, 1]^3 moves the three slide servos' targets by `step_size` per unit; the tool's tip
-is the scene's first site."""
+"""The xArm-like gantry arm that the arm's tasks share: an action in [-1, 1]^A moves the
+servos' targets by `step_size` per unit (a scalar, or one per axis); the tool's tip is the
+scene's first site; by default the placed object is the scene's first mocap body, set on
+the table at the placement's xy (a task with a free object overrides `apply_placement`)."""
 from __future__ import annotations
 
 import jax
