@@ -23,26 +23,28 @@ def expert_rollouts(env, n_sampled):
     return placements, states, actions
 
 
-def replay_policy(env, demos):
+def replay_policy(env, demos, wanted=None):
     """Nearest demo (by placement) replayed open-loop, plus `oracle` (0 or 1) x the oracle
-    offset: the xy servo targets moved toward the demo's shifted by the placement's
-    difference, within the guided subspace (mask) and the residual's reach.
+    offset within the guided subspace (mask) and the residual's reach: it steers the servo
+    targets' accumulated offset from the demo's onto `wanted(placement, demo placement, t)`
+    [A] after step t (default: the xy targets shifted by the placements' difference).
 
     The flag is an argument of the one compiled program, not two programs."""
     acts, plc = jnp.asarray(demos.actions), jnp.asarray(demos.placements)
-    s = env.task.step_size
+    s = jnp.asarray(env.task.step_size)
     demo_ctrl = jnp.cumsum(acts * s, axis=1) - acts * s  # servo targets before step t
+    if wanted is None:
+        wanted = lambda p, q, t: jnp.concatenate([p - q, jnp.zeros(env.action_size - 2)])
 
     def run(placement, oracle):
         i = jnp.argmin(jnp.linalg.norm(plc - placement, axis=1))
-        delta = placement - plc[i]
 
         def policy(state):
-            a_b = acts[i, jnp.minimum(state.t, env.episode_length - 1)]
-            done = state.data.ctrl[:2] - demo_ctrl[i, state.t, :2]
-            off = jnp.clip((delta - done) / (OFFSET_SCALE * s), -1, 1)
-            off = jnp.concatenate([off, jnp.zeros(env.action_size - 2)]) * env.guide_mask
-            return jnp.clip(a_b + OFFSET_SCALE * off * oracle, -1, 1)
+            t = jnp.minimum(state.t, env.episode_length - 1)
+            done = state.data.ctrl - demo_ctrl[i, t]
+            goal = wanted(placement, plc[i], t.astype(jnp.float32))
+            off = jnp.clip((goal - done) / (OFFSET_SCALE * s), -1, 1) * env.guide_mask
+            return jnp.clip(acts[i, t] + OFFSET_SCALE * off * oracle, -1, 1)
 
         states, _ = env.rollout(policy, placement)
         return states.success[-1]

@@ -11,7 +11,7 @@ import pytest
 import envs
 from envs.demos import Demos, collect_demos, load_demos, save_demos
 from envs.tasks import bagel_flip as bf
-from tests.calibration import OFFSET_SCALE, c_replay, expert_rollouts, renderer_agreement
+from tests.calibration import c_replay, expert_rollouts, renderer_agreement, replay_policy
 
 
 @pytest.fixture(scope="module")
@@ -47,35 +47,17 @@ def test_expert_flips_every_eval_placement(bagel_env, expert_runs, bagel_demos):
     assert bagel_demos.success.all()
 
 
-def oracle_replay(env, demos):
-    """The nearest demo (by placement) replayed open-loop, plus `oracle` (0 or 1) x an offset
-    along z alone within the residual's reach: it moves the blade's height onto the
-    expert's ramp for this placement (the sweep along x is every placement's)."""
-    acts, plc = jnp.asarray(demos.actions), jnp.asarray(demos.placements)
-    s = jnp.asarray(env.task.step_size)
-    demo_ctrl = jnp.cumsum(acts * s, axis=1) - acts * s  # servo targets before step t
-
-    def run(placement, oracle):
-        i = jnp.argmin(jnp.linalg.norm(plc - placement, axis=1))
-
-        def policy(state):
-            t = jnp.minimum(state.t, env.episode_length - 1)
-            tf = t.astype(jnp.float32)
-            wanted = bf.tool_targets(placement, tf)[2] - bf.tool_targets(plc[i], tf)[2]
-            done = state.data.ctrl[2] - demo_ctrl[i, t, 2]
-            off = jnp.clip((wanted - done) / (OFFSET_SCALE * s[2]), -1, 1) * jnp.asarray(env.guide_mask)
-            return jnp.clip(acts[i, t] + OFFSET_SCALE * off * oracle, -1, 1)
-
-        states, _ = env.rollout(policy, placement)
-        return states.success[-1]
-
-    return jax.jit(jax.vmap(run, in_axes=(0, None)))
+def ramp_offset(placement, demo_placement, t):
+    """The oracle's offset from the demo's servo targets after step t: the blade's height
+    moved onto the expert's ramp for this placement (the sweep along x is every placement's)."""
+    dz = bf.tool_targets(placement, t)[2] - bf.tool_targets(demo_placement, t)[2]
+    return jnp.zeros(4).at[2].set(dz)
 
 
 def test_open_loop_misses_and_the_oracle_z_offset_fixes_it(bagel_env, bagel_demos):
     sampled = bagel_env.sample_placements(jax.random.PRNGKey(11), 30)
     both = jnp.concatenate([jnp.asarray(bagel_env.eval_placements), sampled])
-    replay = oracle_replay(bagel_env, bagel_demos)
+    replay = replay_policy(bagel_env, bagel_demos, ramp_offset)
     open_loop, oracle = np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
     # the replay flips bagels near its demo's (and some it throws further); the bar is on the eval set
     assert open_loop[:10].mean() <= 0.3
