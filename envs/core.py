@@ -57,6 +57,10 @@ class Task:
     # How far validation placements keep from every fixed evaluation placement (metres):
     # tuning never sees the reported set (experiments.diagnostics.sweep).
     validation_distance: float = 0.02
+    # Demo placements for the validation sweep, when the task's own leave no validation
+    # placement far from a demo (bagel flip); None: the task's demos.  Out of repr, so the
+    # demos' cache key stays the task's.
+    validation_demo_placements: np.ndarray | None = dataclasses.field(default=None, repr=False)
 
     def apply_placement(self, mj_model, mjx_model, data: mjx.Data, placement) -> mjx.Data:
         raise NotImplementedError

@@ -39,6 +39,19 @@ def test_task_facts(bagel_env):
     assert gap >= 2 * bf.TOLERANCE - 1e-6  # twice the tolerance from both demos', along the sweep
 
 
+def test_validation_placements_are_far_from_the_validation_demos(bagel_env):
+    """The task's own demos leave no validation placement beyond 1.5 cm of a demo's; the
+    validation demos leave none within it."""
+    from experiments.diagnostics.sweep import validation_placements
+    placements = validation_placements(bagel_env)
+    def gap(demos):
+        return np.abs(placements[:, None, 0] - np.asarray(demos)[None, :, 0]).min(1)
+    assert gap(bagel_env.demo_placements).max() < bf.TOLERANCE
+    assert gap(bagel_env.task.validation_demo_placements).min() >= bf.TOLERANCE
+    evals = bagel_env.eval_placements
+    assert np.linalg.norm(placements[:, None] - evals[None], axis=-1).min() >= bagel_env.task.validation_distance
+
+
 def test_expert_flips_every_eval_placement(bagel_env, expert_runs, bagel_demos):
     _, states, actions = expert_runs
     assert bool(states.success[:10, -1].all())

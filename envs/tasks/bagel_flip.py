@@ -149,6 +149,10 @@ XML = f"""
 
 _BAGEL_QPOS = 4  # the bagel's free joint follows the four servo joints
 DEMO_PLACEMENTS = np.array([[-0.04, 0.0], [0.04, 0.0]])
+# Every placement 2 cm from the evaluation set lies within 1.3 cm of a demo's, where the
+# replay flips the bagel itself; the validation sweep records its demos at the region's
+# ends instead, 2.5 to 4.5 cm from its placements (x in [-5, -3] and [3, 5] cm).
+VALIDATION_DEMO_PLACEMENTS = np.array([[-0.075, 0.0], [0.075, 0.0]])
 # Ten fixed evaluation placements: the region's two ends and its middle, each at least twice
 # the tolerance (3 cm) along x from both demos' (the bands around them are the replay's own).
 EVAL_PLACEMENTS = np.array([
@@ -186,6 +190,8 @@ class BagelFlip(GantryTask):
     placement_high: np.ndarray = dataclasses.field(default_factory=lambda: REGION.copy())
     demo_placements: np.ndarray = dataclasses.field(default_factory=lambda: DEMO_PLACEMENTS.copy())
     eval_placements: np.ndarray = dataclasses.field(default_factory=lambda: EVAL_PLACEMENTS.copy())
+    validation_demo_placements: np.ndarray = dataclasses.field(
+        default_factory=lambda: VALIDATION_DEMO_PLACEMENTS.copy(), repr=False)
     base_policy: str = "vinn"
     step_size: np.ndarray = dataclasses.field(default_factory=lambda: STEP_SIZE.copy())
 

@@ -7,8 +7,10 @@ FIELD=VALUE overrides of the recipe (as `experiments.run --set`) on validation s
 (100 and up by default, disjoint from the reported 0..4) and prints per-round metrics,
 with the periodic evaluation on 20 placements drawn uniformly from the task's region by
 a fixed generator (seed 2027), each at least the task's `validation_distance` (peg-in-cup:
-2 cm) from every fixed evaluation placement.  Recipe choices are made here, then reported with
-`experiments.run` on the fixed set.
+2 cm) from every fixed evaluation placement.  A task whose placements that far from the
+evaluation set all lie near its demos' (bagel flip) names other demo placements for
+validation (`Task.validation_demo_placements`); the sweep records its demos there.
+Recipe choices are made here, then reported with `experiments.run` on the fixed set.
 """
 from __future__ import annotations
 
@@ -81,10 +83,16 @@ def main(argv=None):
     p.add_argument("--placements", type=int, default=20, help="validation placements (default: %(default)s)")
     p.add_argument("--placement-seed", type=int, default=VALIDATION_SEED,
                    help="their generator's seed (default: %(default)s)")
+    p.add_argument("--task-demos", action="store_true",
+                   help="record the demos at the task's own placements, not its validation_demo_placements")
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
     p.add_argument("overrides", nargs="*", help="FIELD=VALUE, dotted for DDPG's fields (as experiments.run --set)")
     args = p.parse_args(argv)
     env = envs.make(args.task, image_size=args.image_size)
+    if env.task.validation_demo_placements is not None and not args.task_demos:
+        env = envs.make(args.task, image_size=args.image_size,
+                        demo_placements=np.asarray(env.task.validation_demo_placements))
+        print(f"validation demos at {np.round(env.demo_placements, 3).tolist()} (the task's validation_demo_placements)")
     demos = common.get_demos(env)
     seeds = [int(s) for s in args.seeds.split(",") if s]
     try:
@@ -133,6 +141,7 @@ def main(argv=None):
                                 "agent": cfg.agent_features, "base": cfg.base,
                                 **({"image_size": env.image_size} if env.image_size != 84 else {}),
                                 "placements": [args.placements, args.placement_seed],
+                                "demo_placements": np.asarray(env.demo_placements).tolist(),
                                 "final": final.tolist(), "last3": float(last3), "by_distance": by_distance,
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")
 
