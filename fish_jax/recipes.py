@@ -10,7 +10,8 @@ the sweeps, the diagnostics and the benchmarks all start from `make_config`.
   (first frames at 32 other placements put a keypoint on the placed object), the OT reward on
   relational keypoint features with the Euclidean cost, an open-loop base with the actor
   and critic seeing the rollout's deviation from the replayed demo, persistent
-  exploration noise, critic warm-up and delayed actor updates at width 256.
+  exploration noise, critic warm-up and delayed actor updates at width 256, learning
+  rates 3e-4.
 - `paper`: the paper's and the authors' code's hyperparameters: the dense encoder, z for
   actor, critic and OT, the cosine cost, width 1024, i.i.d. noise std 0.1 clipped at 0.3,
   no critic warm-up or actor delay, the task's own base.  The one concession to the CPU
@@ -44,7 +45,8 @@ def fish(task: TaskFacts) -> TrainConfig:
         encoder="keypoints", bc_steps=task.bc_steps, bc_batch=32, bc_pad=4, bc_aux_weight=1.0,
         bc_object_weight=10.0, bc_object_frames=32, ot_features="relational", ot_cost="euclidean", agent_features="deviation",
         seed_frames=task.seed_frames,
-        ddpg=DDPGConfig(hidden=256, critic_warmup=100, actor_delay=2, noise_corr=0.9, std=0.3, std_clip=0.6))
+        ddpg=DDPGConfig(hidden=256, actor_lr=3e-4, critic_lr=3e-4, critic_warmup=100, actor_delay=2,
+                        noise_corr=0.9, std=0.3, std_clip=0.6))
 
 
 def paper(task: TaskFacts) -> TrainConfig:
