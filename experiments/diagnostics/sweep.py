@@ -66,6 +66,7 @@ def main(argv=None):
     import numpy as np
 
     import envs
+    from envs.tasks import REGISTRY
     from experiments import common, pipeline
     from fish_jax.train import make_train
 
@@ -88,10 +89,11 @@ def main(argv=None):
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
     p.add_argument("overrides", nargs="*", help="FIELD=VALUE, dotted for DDPG's fields (as experiments.run --set)")
     args = p.parse_args(argv)
-    env = envs.make(args.task, image_size=args.image_size)
-    if env.task.validation_demo_placements is not None and not args.task_demos:
-        env = envs.make(args.task, image_size=args.image_size,
-                        demo_placements=np.asarray(env.task.validation_demo_placements))
+    task_cls = REGISTRY.get(args.task)  # an unknown name is envs.make's error
+    validation_demos = None if args.task_demos or task_cls is None else task_cls().validation_demo_placements
+    env = envs.make(args.task, image_size=args.image_size,
+                    **({} if validation_demos is None else {"demo_placements": np.asarray(validation_demos)}))
+    if validation_demos is not None:
         print(f"validation demos at {np.round(env.demo_placements, 3).tolist()} (the task's validation_demo_placements)")
     demos = common.get_demos(env)
     seeds = [int(s) for s in args.seeds.split(",") if s]
