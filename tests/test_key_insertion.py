@@ -34,6 +34,21 @@ def test_task_facts(key_env):
     assert np.all(key_env.placement_high - key_env.placement_low <= 0.0061)  # millimetres
 
 
+def test_validation_placements_are_as_far_from_the_validation_demo_as_eval_from_the_demo(key_env):
+    """Offsets in tolerances: the task's demo leaves half the validation placements within
+    1.3 of it; the validation demo leaves none within 1 and half beyond 2, as the fixed set's
+    2.1 to 2.7 from the demo; the expert's demo there goes in."""
+    from experiments.diagnostics.sweep import validation_placements
+    placements = validation_placements(key_env)
+    def offsets(demo):
+        return np.linalg.norm((placements - demo) / ki.TOLERANCE, axis=-1)
+    assert np.median(offsets(key_env.demo_placements[0])) < 1.5
+    far = offsets(key_env.task.validation_demo_placements[0])
+    assert far.min() > 1.0 and np.median(far) >= 2.0
+    assert np.linalg.norm(placements[:, None] - key_env.eval_placements[None], axis=-1).min() >= key_env.task.validation_distance
+    assert collect_demos(key_env, key_env.task.validation_demo_placements).success.all()
+
+
 def test_expert_succeeds_everywhere(key_env, expert_runs):
     _, states, actions = expert_runs
     assert bool(states.success[:, -1].all())

@@ -136,6 +136,12 @@ XML = f"""
 """
 
 DEMO_PLACEMENTS = np.array([[0.0, 0.0]])
+# The validation placements keep 1.05 mm from the evaluation ring, so most lie within
+# 2 mm of the region's centre, where the replay often goes in by itself (their offsets from
+# the demo's, in tolerances: median 1.3); the validation sweep records its demo at the
+# region's edge instead, from which they lie a median 2.1 tolerances off (the evaluation
+# placements from the demo's: 2.1 to 2.7).
+VALIDATION_DEMO_PLACEMENTS = np.array([[0.0, REGION]])
 # Ten fixed evaluation placements over the 6 x 6 mm region, each at least twice the
 # tolerance from the demo's (|offset / TOLERANCE| >= 2), so the replayed demo misses them:
 # the band |y| < 2 mm near x = 0 is the replay's own.
@@ -165,6 +171,8 @@ class KeyInsertion(GantryTask):
     placement_high: np.ndarray = dataclasses.field(default_factory=lambda: np.array([REGION, REGION]))
     demo_placements: np.ndarray = dataclasses.field(default_factory=lambda: DEMO_PLACEMENTS.copy())
     eval_placements: np.ndarray = dataclasses.field(default_factory=lambda: EVAL_PLACEMENTS.copy())
+    validation_demo_placements: np.ndarray = dataclasses.field(
+        default_factory=lambda: VALIDATION_DEMO_PLACEMENTS.copy(), repr=False)
     base_policy: str = "vinn"
     # peg-in-cup's 2 cm cannot fit in a 6 mm region: the tighter tolerance, 1.05 mm, as
     # peg-in-cup's 2 cm is about its cup's inner radius
