@@ -20,6 +20,7 @@ from experiments import common, devices, plots
 from experiments.reward_check import (N_PERTURBED, N_PLACEMENTS, make_reward_check, plot as plot_reward_check,
                                       rollouts_per_check, summarize)
 from experiments.diagnostics.state import state_overrides
+from fish_jax.ddpg import DDPGConfig
 from fish_jax.encoder_weights import weights_digest
 from fish_jax.recipes import make_config
 from fish_jax.sharding import over_seeds, pad_seeds, padded_count, put_seeds, seed_sharding, to_host
@@ -161,21 +162,35 @@ RETIRED_FIELDS = {"play_episodes": 0, "bc_motion_weight": 1.0, "bc_play_batch": 
 
 
 def config_differences(old: dict, record: dict) -> set:
-    """Keys whose values differ between a run's saved config record and this run's.  A
-    TrainConfig field missing from the old record (added to the code after that run) counts
-    as equal when this run leaves it at its default, which keeps the old behaviour; one
-    removed since (RETIRED_FIELDS) counts as equal at the value that ran what remains."""
+    """Keys whose values differ between a run's saved config record and this run's (DDPG's
+    fields dotted, "ddpg.actor_lr", and only those this run's record holds).  A field
+    missing from the old record (added to the code after that run) counts as equal when
+    this run leaves it at its default, which keeps the old behaviour; one removed since
+    (RETIRED_FIELDS) counts as equal at the value that ran what remains."""
     old = {k: v for k, v in old.items() if k in record or RETIRED_FIELDS.get(k, object()) != v}
-    defaults = json.loads(json.dumps({f.name: f.default for f in dataclasses.fields(TrainConfig)
-                                      if f.name != "ddpg" and f.default is not dataclasses.MISSING}, default=float))
+    defaults = _json_defaults(TrainConfig, skip=("ddpg",))
     defaults["recipe"] = "fish"  # runs recorded before recipes had names ran the fish recipe
-    return {k for k in set(old) | set(record)
+    diff = {k for k in (set(old) | set(record)) - {"ddpg"}
             if (old[k] if k in old else defaults.get(k, object())) != record.get(k)}
+    if "ddpg" in record:
+        old_ddpg, ddpg_defaults = old.get("ddpg", {}), _json_defaults(DDPGConfig)
+        diff |= {f"ddpg.{k}" for k, v in record["ddpg"].items()
+                 if old_ddpg.get(k, ddpg_defaults.get(k, object())) != v}
+    return diff
+
+
+def _json_defaults(cls, skip=()) -> dict:
+    return json.loads(json.dumps({f.name: f.default for f in dataclasses.fields(cls)
+                                  if f.name not in skip and f.default is not dataclasses.MISSING}, default=float))
 
 
 def config_record(args, cfg: TrainConfig, demos) -> dict:
     rec = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "ddpg"}
+    # DDPG's settings as the run reads them: all for online rounds, the residual's reach for
+    # the reward check alone, none for a base's evaluation
     rec["ddpg"] = dataclasses.asdict(cfg.ddpg)
+    if not cfg.rounds:
+        rec["ddpg"] = {k: v for k, v in rec["ddpg"].items() if args.method == "reward-check" and k == "offset_scale"}
     rec.update(task=args.task, method=args.method, recipe=args.recipe, seeds=args.seed_list,
                demos=common.demos_digest(demos), rounds=cfg.rounds)
     return json.loads(json.dumps(rec, default=float))
@@ -296,7 +311,9 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
     k_rl = put_seeds(pad_seeds(k_rl, n_padded), mesh)
     unpad = lambda tree: jax.tree.map(lambda x: x[:n_seeds], to_host(tree))
 
-    key = program_key(record, env, demos) + f"-mesh{[d.id for d in mesh.devices.flat]}"
+    # the full DDPG config: a base's record leaves it out, its (unused) agent's init reads it
+    key = program_key({**record, "ddpg": json.loads(json.dumps(dataclasses.asdict(cfg.ddpg), default=float))},
+                      env, demos) + f"-mesh{[d.id for d in mesh.devices.flat]}"
     init = over_seeds(jax.vmap(program.init, in_axes=(0, None) if state_obs else 0), mesh,
                       (0, None) if state_obs else 0)
     rounds_of = lambda n: over_seeds(lambda c, x, start: jax.vmap(lambda c, x: program.rounds(c, x, n, start))(c, x),

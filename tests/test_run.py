@@ -2,6 +2,7 @@
 import json
 import os
 import shutil
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -379,6 +380,26 @@ def test_resume_config_check_tolerates_fields_added_since_at_their_defaults():
     # a field removed from TrainConfig: equal at the value that ran what remains, else not
     assert config_differences({**record, "play_episodes": 0}, record) == set()
     assert config_differences({**record, "play_episodes": 4}, record) == {"play_episodes"}
+    # DDPG's fields one by one, those the record holds, a missing one at its default
+    assert config_differences({**old, "ddpg": {"std": 0.2}}, record) == {"ddpg.std"}
+    assert config_differences({**old, "ddpg": {"std": 0.3, "actor_lr": 1e-4}}, {**record, "ddpg": {}}) == set()
+    assert config_differences({**old, "ddpg": {}}, {**record, "ddpg": {"actor_lr": 1e-4}}) == set()
+    assert config_differences({**old, "ddpg": {}}, {**record, "ddpg": {"actor_lr": 3e-4}}) == {"ddpg.actor_lr"}
+
+
+def test_a_base_records_none_of_ddpgs_settings_and_the_reward_check_its_reach():
+    """A base's evaluation reads no DDPG setting, so its cells stay valid when the recipe's
+    DDPG changes; the reward check reads the residual's reach alone."""
+    from experiments.pipeline import config_record
+    import fish_jax.train as train
+    env = SimpleNamespace(episode_length=15)
+    def record(method):
+        cfg = train.TrainConfig(method=method).for_env(env)
+        args = SimpleNamespace(task="t", method=method, recipe="fish", seed_list=[0])
+        return config_record(args, cfg, SimpleNamespace(pixels=np.zeros((1, 1)), actions=np.zeros(1)))
+    assert record("openloop")["ddpg"] == {} and record("bc")["ddpg"] == {}
+    assert record("reward-check")["ddpg"] == {"offset_scale": 0.2}
+    assert record("fish")["ddpg"]["actor_lr"] == train.TrainConfig().ddpg.actor_lr
 
 
 def test_bc_progress_counts_the_steps_of_seeds_trained_at_the_same_time(capsys, monkeypatch):
