@@ -211,7 +211,8 @@ class TrainConfig:
 
     @property
     def rounds(self) -> int:
-        return -(-self.frames // self.episode_frames) if self.method in ONLINE_METHODS else 0
+        # `frames` is a budget: whole rounds within it (key insertion's 150-frame rounds: 13 of 2000)
+        return self.frames // self.episode_frames if self.method in ONLINE_METHODS else 0
 
     @property
     def episode_frames(self) -> int:
@@ -314,6 +315,9 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"unknown schedule {config.schedule!r}; valid: {', '.join(SCHEDULES)}")
     round_frames = config.parallel_envs * int(env_fns.episode_length)
     rot_agent = config.method in ROT_METHODS
+    if config.method in ONLINE_METHODS and config.frames < round_frames:
+        raise ConfigError(f"frames={config.frames} is less than one round's frames ({config.parallel_envs} x "
+                          f"{env_fns.episode_length} = {round_frames}): the online phase runs whole rounds within frames")
     if rot_agent and config.schedule != "rounds":
         raise ConfigError(f"method {config.method!r} runs the rounds schedule only, got schedule={config.schedule!r}")
     if config.method == "irl" and config.bc_steps != 0:

@@ -136,3 +136,17 @@ def test_offset_masks_of_the_guidance_variants(peg_env):
     fns = fns._replace(guide_mask=np.array([0.3, 1.0, 0.0]))  # key insertion's
     np.testing.assert_array_equal(offset_mask("semi", fns), [1, 1, 0])  # the guided axes at full weight
     np.testing.assert_array_equal(offset_mask("semi", fns._replace(semi_guide_mask=np.array([1, 1, 1, 0]))), [1, 1, 1, 0])
+
+
+def test_frames_is_a_budget_of_whole_rounds(peg_env):
+    """15-step episodes in rounds of 10 give 13 rounds (1950 frames) of 2000, never more;
+    fewer frames than one round is refused."""
+    from types import SimpleNamespace
+    cfg = TrainConfig(frames=2000, parallel_envs=10).for_env(SimpleNamespace(episode_length=15))
+    assert cfg.rounds == 13 and cfg.rounds * cfg.episode_frames == 1950
+    assert TrainConfig(frames=2000).for_env(SimpleNamespace(episode_length=20)).rounds == 10
+    assert TrainConfig(method="bc", frames=2000).rounds == 0
+    demos = Demos(pixels=jnp.zeros((3, 21, 8)), actions=jnp.zeros((3, 20, 3)))
+    fns = common.env_fns(peg_env)._replace(obs=peg_env.state_features)
+    with pytest.raises(ConfigError, match=r"frames=30 is less than one round's frames \(2 x 20 = 40\)"):
+        make_train(fns, demos, TrainConfig(encoder="identity", frames=30, parallel_envs=2))
