@@ -64,7 +64,7 @@ def parse_args(argv=None):
     rec = p.add_argument_group("FISH's recipe (each flag sets one field of the recipe's config)")
     rec.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE",
                      help="set any config field, dotted for DDPG's (e.g. ddpg.std=0.1); repeatable")
-    shortcut(rec, "--frames", "online frames per seed", type=int)
+    shortcut(rec, "--frames", "online frames per seed, at most (whole rounds)", type=int)
     shortcut(rec, "--parallel-envs", "episodes rolled out in parallel per round", type=int)
     shortcut(rec, "--encoder", "encoder head: the paper's dense layer or spatial-softmax keypoints", choices=HEADS)
     shortcut(rec, "--bc-steps", "BC pretraining steps", type=int)

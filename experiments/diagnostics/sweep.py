@@ -145,6 +145,8 @@ def main(argv=None):
                                 "placements": [args.placements, args.placement_seed],
                                 "demo_placements": np.asarray(env.demo_placements).tolist(),
                                 "final": final.tolist(), "last3": float(last3), "by_distance": by_distance,
+                                "frames": int(m["frames"][0, -1]),
+                                "final_per_placement": m["eval_success_per_placement"][:, -1].mean(0).round(3).tolist(),
                                 "curve": m["eval_success"].mean(0).tolist()}) + "\n")
 
 
