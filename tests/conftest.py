@@ -10,6 +10,12 @@ sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 if "--xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
     os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " --xla_force_host_platform_device_count=1").strip()
 
+# The suite's time is mostly XLA compiling tiny programs: LLVM's optimisation level 0
+# compiles them faster than the default and runs them fast enough (docs/test-suite.md).
+# Subprocesses inherit it; a caller's own level in XLA_FLAGS wins.
+if "--xla_backend_optimization_level" not in os.environ["XLA_FLAGS"]:
+    os.environ["XLA_FLAGS"] += " --xla_backend_optimization_level=0"
+
 import jax  # noqa: E402
 import pytest  # noqa: E402
 

@@ -1,6 +1,7 @@
 """`python -m experiments.benchmarks.bench --quick` runs every benchmark at a small size, so the harness cannot
-rot: the default suite runs the sections that compile little, `make test-all` the seeds, devices and ROT sections
-(their programs cost minutes to compile cold; docs/test-suite.md)."""
+rot: the default suite runs the sections that compile little (the env section on peg-in-cup alone: the other
+scenes' sections run the same code), `make test-all` the other scenes' env sections and the seeds, devices and
+ROT sections (their programs cost minutes to compile cold; docs/test-suite.md)."""
 import json
 
 import pytest
@@ -8,7 +9,7 @@ import pytest
 
 def test_bench_quick(tmp_path):
     from experiments.benchmarks.bench import main
-    names = ("render", "env", "env_key_insertion", "ot", "encoder", "round")
+    names = ("render", "env", "ot", "encoder", "round")
     res = main(["--quick", "--out", str(tmp_path), "--only", ",".join(names)])
     for name in names:
         assert name in res
@@ -24,10 +25,12 @@ def test_bench_quick(tmp_path):
 
 
 @pytest.mark.slow
-def test_bench_quick_seeds_devices_and_rot(tmp_path):
-    from experiments.benchmarks.bench import main
-    main(["--quick", "--out", str(tmp_path), "--only", "seeds,devices,rot"])
+def test_bench_quick_other_scenes_seeds_devices_and_rot(tmp_path):
+    from experiments.benchmarks.bench import ENV_TASKS, env_key, main
+    scenes = [env_key(t) for t in ENV_TASKS[1:]]
+    main(["--quick", "--out", str(tmp_path), "--only", ",".join(scenes + ["seeds", "devices", "rot"])])
     data = json.loads((tmp_path / "benchmarks_quick.json").read_text())
+    assert all(s in data for s in scenes)
     rot = data["rot"]["ms_per_update"]  # ROT, FISH on features, FISH with the encoder fine-tuned
     assert len(rot) == 3 and all(v["median"] > 0 for v in rot.values())
     assert data["seeds"]["by_S"]["2"]["vmapped_s"]["median"] > 0
