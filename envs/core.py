@@ -81,6 +81,11 @@ class Task:
         """Privileged low-dimensional state [F] (the perception-free diagnostic only)."""
         raise NotImplementedError(f"task {self.name!r} defines no privileged state features")
 
+    def object_position(self, mjx_model, data: mjx.Data, placement) -> jax.Array:
+        """The placed object's xy on the table now (diagnostics only): its placement, for an
+        object that stays where it was placed."""
+        return jnp.asarray(placement)
+
 
 def validate_placements(task: Task, placements, *, what: str = "placements") -> np.ndarray:
     """Check concrete placements against the task's shape and region; returns float32 [N, P]."""

@@ -215,6 +215,10 @@ class BagelFlip(GantryTask):
         outside = jnp.maximum(jnp.linalg.norm(centre[:2] - jnp.asarray(PAN_CENTRE)) - IN_PAN, 0.0)
         return -(0.5 * (1.0 + up[2]) + outside / 0.05)
 
+    def object_position(self, mjx_model, data, placement):
+        """The bagel's centre xy: it moves as it is lifted and flipped."""
+        return bagel_pose(data)[0][:2]
+
     def state_features(self, mjx_model, data, placement):
         """The tip's xyz (from home) and the wrist's pitch, the bagel's centre and up axis,
         and its placement; lengths in decimetres."""

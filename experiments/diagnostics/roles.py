@@ -3,19 +3,21 @@
     python -m experiments.diagnostics.roles --seeds 100,101,102
     python -m experiments.diagnostics.roles --task peg_in_cup_one_demo --seeds 100-112
 
-For each seed, builds the run's context as `make_train` does (its cached BC encoder, the
+For each seed, builds the run's context (with the demos validation records,
+`Task.validation_demo_placements` where the task has them) as `make_train` does (its cached BC encoder, the
 demos' and the first online round's first frames: fish_jax.relational.keypoint_roles)
 and rolls the scripted expert out on validation placements (experiments.diagnostics.sweep,
 never the evaluation ones).  On every frame it fits, across placements, a linear map
-from the cup's xy to the object keypoints' weighted centroid in the image, and from the
-peg tip's xyz to the robot keypoints' centroid, and prints each fit's R^2 and the worst
-step's R^2 for the object (object keypoints that leave the cup during the episode show
-as a worst step well below 1), and the RMS error, in cm, of the cup's xy fitted affinely
-from the object centroid, overall and by the placement's distance from the demos;
-`--detail` adds the keypoints that track the cup best and those nearest the object's
-location at the first frames (what BC's object term trains and its roles read).
-A diagnostic (privileged state): it chooses nothing in a run.  Peg-in-cup's tasks only
-(it reads the cup's placement and the peg's tip).
+from the object's xy (`Task.object_position`: the cup's or the lock's placement, the
+bagel's centre as it moves) to the object keypoints' weighted centroid in the image, and
+from the tool's tip xyz to the robot keypoints' centroid, and prints each fit's R^2 and
+the worst step's R^2 for the object (object keypoints that leave the object during the
+episode show as a worst step well below 1), and the RMS error, in mm, of the object's xy
+fitted affinely from the object centroid, overall and by the placement's distance from
+the demos; `--detail` adds the keypoints that track the object best and those nearest
+the object's location at the first frames (what BC's object term trains and its roles
+read).  A diagnostic (privileged state): it chooses nothing in a run.  The arm's tasks
+(it reads the gantry's tip).
 """
 from __future__ import annotations
 
@@ -59,9 +61,9 @@ def main(argv=None):
     import numpy as np
 
     import envs
-    from envs.tasks.peg_in_cup import tip_position
+    from envs.tasks.gantry import tip_position
     from experiments import common, pipeline
-    from experiments.diagnostics.sweep import mean_by_distance, validation_placements
+    from experiments.diagnostics.sweep import mean_by_distance, validation_env, validation_placements
     from fish_jax.bc import BCPolicy
     from fish_jax.recipes import make_config
     from fish_jax.object_location import first_frame_object_keypoints, keypoint_pixel
@@ -76,11 +78,11 @@ def main(argv=None):
     p.add_argument("--placement-seed", type=int, default=4242, help="their generator's seed")
     p.add_argument("--roles-from", default="run", choices=("run", "demos"),
                    help="run: as a run reads them (the default); demos: the demos' frames alone")
-    p.add_argument("--detail", action="store_true", help="also the keypoints that track the cup best alone")
+    p.add_argument("--detail", action="store_true", help="also the keypoints that track the object best alone")
     p.add_argument("--set", action="append", default=[], metavar="FIELD=VALUE", help="recipe overrides")
     args = p.parse_args(argv)
     seeds = parse_seeds(args.seeds)
-    env = envs.make(args.task)
+    env = validation_env(args.task)
     if args.roles_from == "demos" and len(env.task.demo_placements) < 2:
         p.error(f"--roles-from demos needs two or more demos; {args.task} has {len(env.task.demo_placements)}")
     demos = common.get_demos(env)
@@ -98,14 +100,15 @@ def main(argv=None):
 
         def body(s, _):
             a = env.task.expert_action(env.mjx_model, s.data, placement, s.t)
-            return env.step(s, a), (s.obs, tip_position(s.data))
+            where = env.task.object_position(env.mjx_model, s.data, placement)
+            return env.step(s, a), (s.obs, tip_position(s.data), where)
 
         return jax.lax.scan(body, s, None, length=env.episode_length)[1]
 
-    obs, tip = jax.jit(jax.vmap(episode))(placements)  # [P, T, ...], [P, T, 3]
+    obs, tip, where = jax.jit(jax.vmap(episode))(placements)  # [P, T, ...], [P, T, 3], [P, T, 2]
     at = np.asarray(first_frame_object_keypoints(obs[:, 0]))  # [P, 2]: the object at each first frame
-    tip = np.asarray(tip)
-    cup = np.asarray(placements)
+    tip, where = np.asarray(tip), np.asarray(where)
+    flat = where.reshape(-1, 2)  # placement-major, like the keypoints below
 
     @jax.jit
     def roles_and_points(bc_params, k_run, obs):
@@ -119,28 +122,33 @@ def main(argv=None):
         return roles, obj, rob, kp
 
     print(f"{args.task}: roles of the fish recipe on {len(placements)} validation placements, expert rollouts")
-    print("seed  object R2 (all / worst step)  cup from it (cm)  robot R2  object keypoints (weight)")
+    print("seed  object R2 (all / worst step)  object from it (mm)  robot R2  object keypoints (weight)")
     rows = []
     for i, seed in enumerate(seeds):
         roles, obj, rob, kp = jax.tree.map(np.asarray, roles_and_points(jax.tree.map(lambda x: x[i], bc), k_rl[i], obs))
         n_p, n_t = obj.shape[:2]
-        steps = [_r2(cup, obj[:, t]) for t in range(n_t)]
-        obj_r2 = _r2(np.repeat(cup, n_t, 0), obj.reshape(-1, 2))  # placement-major, like obj
+        steps = [_r2(where[:, t], obj[:, t]) for t in range(n_t)]
+        obj_r2 = _r2(flat, obj.reshape(-1, 2))
         rob_r2 = _r2(tip.reshape(-1, 3), rob.reshape(-1, 2))
-        err = 100 * _fit_errors(obj.reshape(-1, 2), np.repeat(cup, n_t, 0)).reshape(n_p, n_t)  # cm, per frame
-        cup_cm = float(np.sqrt((err ** 2).mean()))  # how well the object centroid locates the cup
-        bands = mean_by_distance(cup, np.asarray(env.task.demo_placements), np.sqrt((err ** 2).mean(1)))
+        err = 1000 * _fit_errors(obj.reshape(-1, 2), flat).reshape(n_p, n_t)  # mm, per frame
+        object_mm = float(np.sqrt((err ** 2).mean()))  # how well the object centroid locates the object
+        bands = mean_by_distance(np.asarray(placements), np.asarray(env.task.demo_placements),
+                                 np.sqrt((err ** 2).mean(1)))
         top = np.argsort(-roles.object)[:4]
         names = ", ".join(f"{k} ({roles.object[k]:.2f})" for k in top if roles.object[k] > 0.01)
         rows.append(dict(seed=seed, object_r2=obj_r2, object_r2_worst_step=min(steps),
-                         worst_step=int(np.argmin(steps)), robot_r2=rob_r2, cup_rmse_cm=cup_cm, cup_rmse_cm_by_distance=bands))
+                         worst_step=int(np.argmin(steps)), robot_r2=rob_r2, object_rmse_mm=object_mm,
+                         object_rmse_mm_by_distance=bands))
         print(f"{seed:4d}  {obj_r2:9.3f} / {min(steps):.3f} (step {int(np.argmin(steps)):2d})   "
-              f"{cup_cm:10.2f}      {rob_r2:8.3f}  {names}", flush=True)
-        print("      cup from the object centroid, RMS by distance from the nearest demo's placement: " +
+              f"{object_mm:10.2f}         {rob_r2:8.3f}  {names}", flush=True)
+        print("      the object from the object centroid, RMS (mm) by distance from the nearest demo's placement: " +
               ", ".join(f"{band} cm {v:.2f} ({n})" for band, (v, n) in bands.items()))
-        if args.detail:  # the keypoints that track the cup best on their own, with their object weights
-            each = [(_r2(np.repeat(cup, n_t, 0), kp[:, :, k].reshape(-1, 2)), k) for k in range(kp.shape[2])]
-            print("      the 6 keypoints that track the cup best alone: " + ", ".join(
+        if args.detail:  # the keypoints that track the object best on their own, with their object weights
+            per_step = 1000 * np.stack([_fit_errors(obj[:, t], where[:, t]) for t in range(n_t)], 1)  # mm [P, T]
+            print("      the object from the centroid fitted per step, RMS (mm) at each step: " +
+                  " ".join(f"{v:.1f}" for v in np.sqrt((per_step ** 2).mean(0))))
+            each = [(_r2(flat, kp[:, :, k].reshape(-1, 2)), k) for k in range(kp.shape[2])]
+            print("      the 6 keypoints that track the object best alone: " + ", ".join(
                 f"{k} {r:.3f} (w {roles.object[k]:.2f}, spread {kp[:, :, k].std((0, 1)).sum():.3f})" for r, k in sorted(each, reverse=True)[:6]))
             px = np.sqrt(((kp[:, 0] - at[:, None]) ** 2).sum(-1).mean(0)) / keypoint_pixel(obs.shape[-2])  # [K]
             print("      the 4 keypoints nearest the object at these placements' first frames (RMS px, as BC's object "

@@ -26,6 +26,21 @@ VALIDATION_SEED = 2027
 VALIDATION_SEEDS = "100,101"  # training seeds disjoint from the reported ones (0..4)
 
 
+def validation_env(task: str, task_demos: bool = False, **kw):
+    """The task's env with its demos at `Task.validation_demo_placements` where it has them
+    (unless `task_demos`), as validation records them."""
+    import numpy as np
+
+    import envs
+    from envs.tasks import REGISTRY
+    task_cls = REGISTRY.get(task)  # an unknown name is envs.make's error
+    demos = None if task_demos or task_cls is None else task_cls().validation_demo_placements
+    env = envs.make(task, **kw, **({} if demos is None else {"demo_placements": np.asarray(demos)}))
+    if demos is not None:
+        print(f"validation demos at {np.round(env.demo_placements, 3).tolist()} (the task's validation_demo_placements)")
+    return env
+
+
 def validation_placements(env, n=20, generator_seed=VALIDATION_SEED):
     """n placements drawn uniformly from the task's region by a fixed generator, each at
     least the task's `validation_distance` from every fixed evaluation placement (rejection sampling)."""
@@ -65,8 +80,6 @@ def main(argv=None):
     import jax.numpy as jnp
     import numpy as np
 
-    import envs
-    from envs.tasks import REGISTRY
     from experiments import common, pipeline
     from fish_jax.train import make_train
 
@@ -89,12 +102,7 @@ def main(argv=None):
     p.add_argument("--log", default=None, help="append a JSON line with the result here")
     p.add_argument("overrides", nargs="*", help="FIELD=VALUE, dotted for DDPG's fields (as experiments.run --set)")
     args = p.parse_args(argv)
-    task_cls = REGISTRY.get(args.task)  # an unknown name is envs.make's error
-    validation_demos = None if args.task_demos or task_cls is None else task_cls().validation_demo_placements
-    env = envs.make(args.task, image_size=args.image_size,
-                    **({} if validation_demos is None else {"demo_placements": np.asarray(validation_demos)}))
-    if validation_demos is not None:
-        print(f"validation demos at {np.round(env.demo_placements, 3).tolist()} (the task's validation_demo_placements)")
+    env = validation_env(args.task, args.task_demos, image_size=args.image_size)
     demos = common.get_demos(env)
     seeds = [int(s) for s in args.seeds.split(",") if s]
     try:
