@@ -137,12 +137,10 @@ def _sitting_on(kp, object_at, sigma):
     return jnp.exp(-(d2 - d2.min()) / (2 * sigma ** 2))
 
 
-def _object_offsets(z, roles, object_z=None):
-    """z [..., 2K] -> [..., K, 2]: each keypoint's offset from the object keypoints' weighted
-    centroid, read off `object_z` (broadcast against z; default: z itself)."""
+def _object_offsets(z, roles):
+    """z [..., 2K] -> [..., K, 2]: each keypoint's offset from the object keypoints' weighted centroid."""
     kp = _keypoints(z)
-    obj = kp if object_z is None else _keypoints(object_z)
-    return kp - jnp.einsum("...kd,k->...d", obj, roles.object)[..., None, :]
+    return kp - jnp.einsum("...kd,k->...d", kp, roles.object)[..., None, :]
 
 
 def relational_features(z: jax.Array, roles: KeypointRoles) -> jax.Array:
@@ -150,13 +148,12 @@ def relational_features(z: jax.Array, roles: KeypointRoles) -> jax.Array:
     return _flat(_object_offsets(z, roles) * jnp.sqrt(roles.robot)[:, None])
 
 
-def robot_offsets(z: jax.Array, roles: KeypointRoles, object_z: jax.Array | None = None) -> jax.Array:
-    """z [..., 2K] -> [..., 2K]: each robot keypoint's offset from the object centroid (read
-    off `object_z`, broadcast against z, where given: e.g. the episode's first frame),
+def robot_offsets(z: jax.Array, roles: KeypointRoles) -> jax.Array:
+    """z [..., 2K] -> [..., 2K]: each robot keypoint's offset from the object centroid,
     unweighted (an input for the actor and critic); zero for keypoints whose robot weight
     is under a tenth of the uniform 1/K."""
     robot = roles.robot > 0.1 / roles.robot.shape[0]
-    return _flat(_object_offsets(z, roles, object_z) * robot[:, None])
+    return _flat(_object_offsets(z, roles) * robot[:, None])
 
 
 def robot_offsets_scale(demo_feats: jax.Array, roles: KeypointRoles) -> jax.Array:

@@ -49,7 +49,6 @@ BASES = ("vinn", "openloop", "bc")  # FISH's base policies
 SCHEDULES = ("rounds", "interleaved")
 OT_FEATURES = ("z", "relational")
 AGENT_FEATURES = ("z", "relational", "deviation")
-AGENT_OBJECTS = ("each", "first")
 DEVIATION_SCALES = ("motion", "placements")
 GUIDANCE = ("guided", "semi", "unguided")  # the offsets' subspace (the paper's Table 2)
 ENCODERS = HEADS + ("identity",)  # "identity": z is the observation itself (no phase 1)
@@ -164,10 +163,6 @@ class TrainConfig:
     # placement alone gives the first frames' views, so that a task whose object moves by
     # millimetres gets unit-scale deviations too; fish_jax.relational.robot_offsets_spread).
     deviation_scale: str = struct.field(pytree_node=False, default="motion")
-    # Where the agent's relational view reads the object: on "each" frame, or on the
-    # episode's "first" (the robot at home, clear of it: an object the robot covers, lifts
-    # or turns over is located where it was placed).
-    agent_object: str = struct.field(pytree_node=False, default="each")
     # The subspace the offsets live in (GUIDANCE): the task's guided mask, its semi-guided
     # one, or every action axis (unguided; fish_jax.train.offset_mask).
     guidance: str = struct.field(pytree_node=False, default="guided")
@@ -357,12 +352,6 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError("ot_features='relational' needs the keypoint encoder (encoder='keypoints') and no ot_dims")
     if config.agent_features not in AGENT_FEATURES:
         raise ConfigError(f"unknown agent features {config.agent_features!r}; valid: {', '.join(AGENT_FEATURES)}")
-    if config.agent_object not in AGENT_OBJECTS:
-        raise ConfigError(f"unknown agent_object {config.agent_object!r}; valid: {', '.join(AGENT_OBJECTS)}")
-    if config.agent_object == "first" and (config.agent_features == "z" or config.finetune_encoder):
-        raise ConfigError("agent_object='first' reads the object off the frozen encoder's first frame for the "
-                          "relational or deviation view: it needs agent_features relational or deviation and "
-                          "finetune_encoder off")
     if config.deviation_scale not in DEVIATION_SCALES:
         raise ConfigError(f"unknown deviation scale {config.deviation_scale!r}; valid: {', '.join(DEVIATION_SCALES)}")
     if config.agent_features != "z" and config.encoder != "keypoints":
@@ -436,11 +425,6 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         placement moves."""
         return first_frames(env_fns.sample_placements(round_keys(k_run)[1], P))
 
-    def first_object(episodes_z):
-        """Where the agent's view reads the object in episodes [..., T+1, D]: their first
-        frames' z (agent_object="first"), else None (each frame)."""
-        return episodes_z[..., :1, :] if config.agent_object == "first" else None
-
     def make_context(bc_params, k_run):
         demo_feats = encode(bc_params, demo_pixels)  # [N, T+1, D]
         keys, values = base_lib.demo_keys_values(demo_feats, demo_actions)
@@ -452,18 +436,17 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         if config.agent_features in ("relational", "deviation"):
             offsets_scale = robot_offsets_scale(demo_feats, roles)
             if config.agent_features == "deviation":
-                demo_agent_views = robot_offsets(demo_feats, roles, first_object(demo_feats)) / offsets_scale
+                demo_agent_views = robot_offsets(demo_feats, roles) / offsets_scale
                 if config.deviation_scale == "placements":
                     deviation_scale = robot_offsets_spread(first_feats, roles) / offsets_scale
         return Context(bc_params, demo_feats, keys, values, roles, offsets_scale, demo_agent_views, deviation_scale)
 
-    def agent_view(ctx, z, t, demo_idx, z_first=None):
+    def agent_view(ctx, z, t, demo_idx):
         """What the actor and critic see: z or its relational view (with "deviation", beside its
-        deviation from demo `demo_idx`'s at step t; t, demo_idx and z_first, the episode's first
-        frame's z, broadcast against z's leading axes)."""
+        deviation from demo `demo_idx`'s at step t; t and demo_idx broadcast against z's leading axes)."""
         if config.agent_features == "z":
             return z
-        view = robot_offsets(z, ctx.roles, z_first if config.agent_object == "first" else None) / ctx.offsets_scale
+        view = robot_offsets(z, ctx.roles) / ctx.offsets_scale
         if config.agent_features == "deviation":
             return with_demo_deviation(view, ctx.demo_agent_views, demo_idx, t, ctx.deviation_scale)
         return view
@@ -480,7 +463,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
     # An episode in three pieces, so that the interleaved round can update between env steps.
     def episode_start(ctx, placements, rng):
         """-> the env step's carry (env states, z, key, AR(1) noise, the frames ROT's actor reads
-        or None, the first frame's z) and each episode's nearest demo."""
+        or None) and each episode's nearest demo."""
         states = jax.vmap(env_fns.reset, in_axes=(None, 0))(jax.random.PRNGKey(0), placements)
         frames0 = jax.vmap(env_fns.obs)(states)
         z0 = encode(ctx.bc, frames0)
@@ -489,14 +472,14 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         # the noise's start (unused by the deterministic policy, rng=None)
         n = placements.shape[0]
         eps0 = jnp.zeros((n, A)) if rng is None else jax.random.normal(jax.random.fold_in(key, T), (n, A))
-        return (states, z0, key, eps0, frames0 if reads_frames else None, z0), demo_idx
+        return (states, z0, key, eps0, frames0 if reads_frames else None), demo_idx
 
     def env_step(ctx, demo_idx, actor_params, explore, keep_frames, carry, t):
         """Act at step t (base action + residual, with exploration noise if `explore`; the base alone
         if actor_params is None; ROT's agent: its action, a_r, from the frames; the fine-tuned
         encoder's residual: from the frames through it) and step the envs
         -> (carry, (z, a_b, a_r, dense, frames | None))."""
-        states, z, key, eps, frame, z_first = carry
+        states, z, key, eps, frame = carry
         key, k = jax.random.split(key)
         a_b = bases(ctx, z, t, demo_idx)
         if explore:
@@ -510,13 +493,13 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
             a_r, a = ddpg.act(dcfg, actor_params["actor"], agent_view(ctx, z_own, t, demo_idx), a_b, mask,
                               eps=eps if explore else None)
         else:
-            a_r, a = ddpg.act(dcfg, actor_params, agent_view(ctx, z, t, demo_idx, z_first), a_b, mask,
+            a_r, a = ddpg.act(dcfg, actor_params, agent_view(ctx, z, t, demo_idx), a_b, mask,
                               eps=eps if explore else None)
         states = jax.vmap(env_fns.step)(states, a)
         frames = jax.vmap(env_fns.obs)(states)
         z_next = encode(ctx.bc, frames)
         dense = jax.vmap(env_fns.dense_reward)(states)
-        return ((states, z_next, key, eps, frames if reads_frames else None, z_first),
+        return ((states, z_next, key, eps, frames if reads_frames else None),
                 (z, a_b, a_r, dense, frames if keep_frames else None))
 
     def episode_end(ctx, demo_idx, carry, steps, frames0=None):
@@ -625,7 +608,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                           c.reward_scale)
         if rot_agent:
             return rewards, scale, ep["z"]
-        views = agent_view(ctx, ep["z"], jnp.arange(T + 1)[None], ep["demo_idx"][:, None], ep["z"][:, :1])
+        views = agent_view(ctx, ep["z"], jnp.arange(T + 1)[None], ep["demo_idx"][:, None])
         return rewards, scale, views
 
     def learn(ctx, agent, replay, scale, round_index, keys):

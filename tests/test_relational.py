@@ -98,21 +98,6 @@ def test_robot_offsets_are_the_robot_keypoints_relative_to_the_object():
     np.testing.assert_allclose(moved, off, atol=1e-6)
 
 
-def test_robot_offsets_read_the_object_where_told():
-    """With the first frame's z as the object's, the object keypoints' later moves (an object
-    covered, lifted or turned over) leave the view as it was at the first frame's object."""
-    kp = _demos()
-    roles = keypoint_roles(_z(kp))
-    first, later = kp[1, 0], kp[1, 7]
-    off = np.asarray(robot_offsets(_z(later), roles, _z(first)))
-    expected = np.asarray(later[:2] - first[2:4].mean(0))
-    np.testing.assert_allclose(off[[0, 1]], expected[:, 0], atol=1e-5)
-    np.testing.assert_allclose(off[[6, 7]], expected[:, 1], atol=1e-5)
-    covered = later.at[2:4].add(jnp.array([0.2, -0.1]))  # the object's keypoints drift, the robot's do not
-    np.testing.assert_allclose(np.asarray(robot_offsets(_z(covered), roles, _z(first))), off, atol=1e-6)
-    assert not np.allclose(np.asarray(robot_offsets(_z(covered), roles)), np.asarray(robot_offsets(_z(later), roles)))
-
-
 def test_robot_offsets_scale_gives_unit_rms_on_the_demo_frames():
     z = _z(_demos())
     roles = keypoint_roles(z)

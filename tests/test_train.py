@@ -113,28 +113,6 @@ def test_deviation_view_doubles_the_agent_input(peg_env, peg_demos):
     assert ep["demo_idx"].shape == (2,) and ep["a_r"].shape == (2, 20, 3)
 
 
-def test_agent_object_first_reads_the_object_off_each_episodes_first_frame(peg_env, peg_demos):
-    """agent_object="first": the demos' views read their own first frames' object; the replay's
-    and the rollout's views trace; a view without relational features is refused."""
-    from fish_jax.relational import robot_offsets
-    fns = common.env_fns(peg_env)
-    cfg = TrainConfig(encoder="keypoints", agent_features="deviation", agent_object="first", base="openloop",
-                      frames=40, parallel_envs=2, bc_steps=0, bc_batch=2, ddpg=ddpg.DDPGConfig(hidden=8, batch_size=4))
-    program = make_train(fns, common.as_train_demos(peg_demos), cfg)
-    bc = program.pretrain(jax.random.PRNGKey(0))[0]  # no steps: the initial (random) encoder
-    carry, ctx = program.init(jax.random.PRNGKey(0), bc)
-    want = robot_offsets(ctx.demo_feats, ctx.roles, ctx.demo_feats[:, :1]) / ctx.offsets_scale
-    np.testing.assert_allclose(np.asarray(ctx.demo_agent_views), np.asarray(want), atol=1e-6)
-    each = robot_offsets(ctx.demo_feats, ctx.roles) / ctx.offsets_scale
-    assert not np.allclose(np.asarray(ctx.demo_agent_views[:, 1:]), np.asarray(each[:, 1:]))
-    carry2, metrics = jax.eval_shape(lambda c, x: program.rounds(c, x, 1), carry, ctx)
-    assert carry2.replay.feats.shape[-1] == 128
-    with pytest.raises(ConfigError, match="agent_object='first'"):
-        make_train(fns, common.as_train_demos(peg_demos), cfg.replace(agent_features="z"))
-    with pytest.raises(ConfigError, match="unknown agent_object 'last'"):
-        make_train(fns, common.as_train_demos(peg_demos), cfg.replace(agent_object="last"))
-
-
 def test_interleaved_schedule_traces_with_the_rounds_metrics(peg_env):
     """The interleaved schedule (P = 1, updates inside the episode) traces through `rounds`
     with the same per-round metrics as the rounds schedule; the CLI run is a slow test."""
