@@ -69,7 +69,7 @@ def make_reward_check(env: Env, demo_pixels, demo_actions, config: TrainConfig, 
 
             last, (feats, obs) = jax.lax.scan(body, s0, None, length=T)
             feats = jnp.concatenate([feats, enc(last.obs[None])], 0)
-            r, _ = ot_rewards(view(feats), demo_view, cost=ot_cost)
+            r, _ = ot_rewards(view(feats), demo_view, cost=ot_cost, epsilon=config.ot_epsilon)
             obs = jnp.concatenate([obs, last.obs[None]], 0)
             return r[1:].sum(), last.success, -env.dense_reward(last), obs[::4]
 

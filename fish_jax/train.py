@@ -147,6 +147,7 @@ class TrainConfig:
     base: str = struct.field(pytree_node=False, default="vinn")  # FISH's base: vinn | openloop | bc
     reward: str = struct.field(pytree_node=False, default="ot")  # ot | oracle
     ot_cost: str = struct.field(pytree_node=False, default="cosine")  # fish_jax.ot.COSTS
+    ot_epsilon: float = struct.field(pytree_node=False, default=0.01)  # Sinkhorn's, absolute (the paper's)
     # Indices of z the OT reward compares (None: all of z).  A diagnostic's hook: with the
     # state diagnostic's identity encoder it picks privileged features, e.g. peg-in-cup's
     # relative ones (ARCHITECTURE.md); an adapter cannot, as the agent and VINN see all of z.
@@ -529,7 +530,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
             return ep["dense"]
         view = make_ot_view(config, ctx.roles)
         demo_view = view(ctx.demo_feats)
-        frame_rewards, _ = jax.vmap(lambda z: ot_rewards(view(z), demo_view, cost=config.ot_cost))(ep["z"])
+        frame_rewards, _ = jax.vmap(lambda z: ot_rewards(view(z), demo_view, cost=config.ot_cost,
+                                                                   epsilon=config.ot_epsilon))(ep["z"])
         return frame_rewards[:, 1:]  # the action at o_t is credited with o_{t+1}'s reward
 
     def offsets(ep):

@@ -150,3 +150,23 @@ def test_frames_is_a_budget_of_whole_rounds(peg_env):
     fns = common.env_fns(peg_env)._replace(obs=peg_env.state_features)
     with pytest.raises(ConfigError, match=r"frames=30 is less than one round's frames \(2 x 20 = 40\)"):
         make_train(fns, demos, TrainConfig(encoder="identity", frames=30, parallel_envs=2))
+
+
+def test_ot_epsilon_reaches_the_reward(peg_env):
+    """TrainConfig.ot_epsilon is the Sinkhorn epsilon of the OT reward the program computes."""
+    from types import SimpleNamespace
+    from fish_jax.ot import ot_rewards
+    fns = common.env_fns(peg_env)._replace(obs=peg_env.state_features)
+    demo_feats = jax.random.normal(jax.random.PRNGKey(1), (3, 21, 8))
+    demos = Demos(pixels=demo_feats, actions=jnp.zeros((3, 20, 3)))
+    z = jax.random.normal(jax.random.PRNGKey(2), (2, 21, 8))
+    got = {}
+    for eps in (0.01, 0.1):
+        cfg = TrainConfig(encoder="identity", ot_cost="euclidean", ot_epsilon=eps, frames=40, parallel_envs=2,
+                          ddpg=ddpg.DDPGConfig(hidden=8, batch_size=4))
+        program = make_train(fns, demos, cfg)
+        ctx = SimpleNamespace(demo_feats=demo_feats, roles=None)  # what the z view's reward reads
+        got[eps] = np.asarray(program.rewards(ctx, {"z": z}))
+        want = jax.vmap(lambda f: ot_rewards(f, ctx.demo_feats, cost="euclidean", epsilon=eps)[0])(z)[:, 1:]
+        np.testing.assert_allclose(got[eps], np.asarray(want), rtol=1e-5, atol=1e-6)
+    assert not np.allclose(got[0.01], got[0.1])
