@@ -530,8 +530,8 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
             return ep["dense"]
         view = make_ot_view(config, ctx.roles)
         demo_view = view(ctx.demo_feats)
-        frame_rewards, _ = jax.vmap(lambda z: ot_rewards(view(z), demo_view, cost=config.ot_cost,
-                                                                   epsilon=config.ot_epsilon))(ep["z"])
+        reward = lambda z: ot_rewards(view(z), demo_view, cost=config.ot_cost, epsilon=config.ot_epsilon)
+        frame_rewards, _ = jax.vmap(reward)(ep["z"])
         return frame_rewards[:, 1:]  # the action at o_t is credited with o_{t+1}'s reward
 
     def offsets(ep):
