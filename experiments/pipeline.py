@@ -37,7 +37,7 @@ _COMPILED: dict = {}
 
 def program_key(record: dict, env, demos) -> str:
     """What a run's compiled programs depend on: its config, the task's definition, the demos' bytes."""
-    h = hashlib.sha1(json.dumps(record, sort_keys=True).encode())
+    h = hashlib.sha1(json.dumps(record, sort_keys=True, default=float).encode())
     h.update(repr((env.task, env.image_size, env.frame_stack, env.render, env.shadows, env.views, env.full_width_views)).encode())
     h.update(np.ascontiguousarray(demos.pixels).tobytes())
     h.update(np.ascontiguousarray(demos.actions).tobytes())
@@ -188,9 +188,10 @@ def config_record(args, cfg: TrainConfig, demos) -> dict:
     rec = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "ddpg"}
     # DDPG's settings as the run reads them: all for online rounds, the residual's reach for
     # the reward check alone, none for a base's evaluation
-    rec["ddpg"] = dataclasses.asdict(cfg.ddpg)
-    if not cfg.rounds:
-        rec["ddpg"] = {k: v for k, v in rec["ddpg"].items() if args.method == "reward-check" and k == "offset_scale"}
+    if cfg.rounds:
+        rec["ddpg"] = dataclasses.asdict(cfg.ddpg)
+    else:
+        rec["ddpg"] = {"offset_scale": cfg.ddpg.offset_scale} if args.method == "reward-check" else {}
     rec.update(task=args.task, method=args.method, recipe=args.recipe, seeds=args.seed_list,
                demos=common.demos_digest(demos), rounds=cfg.rounds)
     return json.loads(json.dumps(rec, default=float))
@@ -312,8 +313,8 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
     unpad = lambda tree: jax.tree.map(lambda x: x[:n_seeds], to_host(tree))
 
     # the full DDPG config: a base's record leaves it out, its (unused) agent's init reads it
-    key = program_key({**record, "ddpg": json.loads(json.dumps(dataclasses.asdict(cfg.ddpg), default=float))},
-                      env, demos) + f"-mesh{[d.id for d in mesh.devices.flat]}"
+    key = (program_key({**record, "ddpg": dataclasses.asdict(cfg.ddpg)}, env, demos)
+           + f"-mesh{[d.id for d in mesh.devices.flat]}")
     init = over_seeds(jax.vmap(program.init, in_axes=(0, None) if state_obs else 0), mesh,
                       (0, None) if state_obs else 0)
     rounds_of = lambda n: over_seeds(lambda c, x, start: jax.vmap(lambda c, x: program.rounds(c, x, n, start))(c, x),

@@ -328,7 +328,8 @@ def bench_round(quick: bool) -> dict:
         timed(lambda: jax.block_until_ready(enc(frames)), reps), 1)
     feats = jax.random.normal(jax.random.PRNGKey(3), (P, T + 1, D))
     view = make_ot_view(cfg, ctx.roles)  # as the training round does
-    ot = jax.jit(jax.vmap(lambda z: ot_rewards(view(z), view(ctx.demo_feats), cost=cfg.ot_cost, epsilon=cfg.ot_epsilon)[0]))
+    ot = jax.jit(jax.vmap(lambda z: ot_rewards(view(z), view(ctx.demo_feats), cost=cfg.ot_cost,
+                                               epsilon=cfg.ot_epsilon)[0]))
     res["ms"]["OT rewards, P episodes"] = _per(timed(lambda: jax.block_until_ready(ot(feats)), reps), 1)
     agent_feats = jax.random.normal(jax.random.PRNGKey(5), (P, T + 1, F))
     buf = replay_add(replay_init(P, T, F, A), agent_feats, jnp.zeros((P, T + 1, A)), jnp.zeros((P, T, A)),

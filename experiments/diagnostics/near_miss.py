@@ -127,7 +127,8 @@ def main(argv=None):
     for name, (view, feats, demo_feats) in views.items():
         demo_view = view(demo_feats)
         frame_r = np.asarray(jax.jit(jax.vmap(jax.vmap(
-            lambda f: ot_rewards(view(f), demo_view, cost=cfg.ot_cost, epsilon=cfg.ot_epsilon)[0])))(feats))  # [n, R, T+1]
+            lambda f: ot_rewards(view(f), demo_view, cost=cfg.ot_cost,
+                                 epsilon=cfg.ot_epsilon)[0])))(feats))  # [n, R, T+1]
         ret = frame_r[..., 1:].sum(-1)
         s = ranking_scores(ret, success, miss_cm)
         # The return's spread between inserted and near-miss rollouts, in units of its own
