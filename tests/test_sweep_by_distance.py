@@ -1,7 +1,7 @@
 """The validation tools' by-distance summaries and fits (experiments.diagnostics.sweep, .roles)."""
 import numpy as np
 
-from experiments.diagnostics.roles import _fit_errors, _r2, parse_seeds
+from experiments.diagnostics.roles import _fit_errors, _px_per_mm, _r2, parse_seeds
 from experiments.diagnostics.sweep import mean_by_distance
 
 
@@ -28,3 +28,12 @@ def test_roles_from_the_demos_alone_needs_two_demos(capsys):
     with pytest.raises(SystemExit) as e:
         main(["--task", "peg_in_cup_one_demo", "--roles-from", "demos"])
     assert e.value.code == 2 and "two or more demos" in capsys.readouterr().err
+
+
+def test_px_per_mm_reads_a_points_rate_off_the_placements():
+    rng = np.random.default_rng(0)
+    placements = rng.uniform(-0.003, 0.003, (30, 2))  # m
+    rate = np.array([[3.0, 0.5], [-0.2, -2.5]])  # px per mm: rows placement x, y; columns image x, y
+    y = (1000 * placements @ rate + 7.0) / 42  # image units of an 84-pixel image
+    np.testing.assert_allclose(_px_per_mm(placements, y, 84), rate, atol=1e-9)
+    assert np.abs(_px_per_mm(placements, np.full((30, 2), 0.3), 84)).max() < 1e-9  # a still point

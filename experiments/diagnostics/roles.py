@@ -16,8 +16,13 @@ episode show as a worst step well below 1), and the RMS error, in mm, of the obj
 fitted affinely from the object centroid, overall and by the placement's distance from
 the demos; `--detail` adds the keypoints that track the object best and those nearest
 the object's location at the first frames (what BC's object term trains and its roles
-read).  A diagnostic (privileged state): it chooses nothing in a run.  The arm's tasks
-(it reads the gantry's tip).
+read).  It also prints how far the relation the OT reward reads drifts with the
+placement at the last step, where the expert has put the tool on the object at every
+placement: the robot-minus-object centroid's pixels per mm of the object's placement
+(0 for a relational view; the object's own rate beside it), and under `--detail` the same
+rate for each of the heaviest robot keypoints (a keypoint on the robot moves at the
+object's rate there).  A diagnostic (privileged state): it chooses nothing in a run.  The
+arm's tasks (it reads the gantry's tip).
 """
 from __future__ import annotations
 
@@ -45,6 +50,14 @@ def _fit_errors(x, y):
     """Per-sample error norms of a least-squares affine fit of y [n, d] on x [n, e] (y's units)."""
     import numpy as np
     return np.sqrt((_affine_residuals(x, y) ** 2).sum(1))
+
+
+def _px_per_mm(placements, y, image_size):
+    """Image pixels per mm of the placement [2 (placement x, y), 2 (image x, y)]: the slopes
+    of an affine fit of points y [P, 2] (image units, [-1, 1]) on placements [P, >= 2] (m)."""
+    import numpy as np
+    a = np.concatenate([1000 * placements[:, :2], np.ones((len(placements), 1))], 1)
+    return np.linalg.lstsq(a, y, rcond=None)[0][:2] * image_size / 2
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -95,6 +108,7 @@ def main(argv=None):
     placements = jnp.asarray(validation_placements(env, args.placements, args.placement_seed))
     model = bc_policy(cfg, env.action_size)
 
+    px_per_mm = lambda y: _px_per_mm(np.asarray(placements), y, obs.shape[-2])
     def episode(placement):
         s = env.reset(jax.random.PRNGKey(0), placement)
 
@@ -136,13 +150,20 @@ def main(argv=None):
                                  np.sqrt((err ** 2).mean(1)))
         top = np.argsort(-roles.object)[:4]
         names = ", ".join(f"{k} ({roles.object[k]:.2f})" for k in top if roles.object[k] > 0.01)
+        drift, object_rate = px_per_mm(rob[:, -1] - obj[:, -1]), px_per_mm(obj[:, -1])
         rows.append(dict(seed=seed, object_r2=obj_r2, object_r2_worst_step=min(steps),
                          worst_step=int(np.argmin(steps)), robot_r2=rob_r2, object_rmse_mm=object_mm,
-                         object_rmse_mm_by_distance=bands))
+                         object_rmse_mm_by_distance=bands, relation_drift_px_per_mm=drift.tolist()))
         print(f"{seed:4d}  {obj_r2:9.3f} / {min(steps):.3f} (step {int(np.argmin(steps)):2d})   "
               f"{object_mm:10.2f}         {rob_r2:8.3f}  {names}", flush=True)
         print("      the object from the object centroid, RMS (mm) by distance from the nearest demo's placement: " +
               ", ".join(f"{band} cm {v:.2f} ({n})" for band, (v, n) in bands.items()))
+        fmt = lambda m: f"x ({m[0, 0]:+.2f}, {m[0, 1]:+.2f}), y ({m[1, 0]:+.2f}, {m[1, 1]:+.2f})"
+        print(f"      the relation at the last step, image (x, y) px per mm of the placement's x and y: {fmt(drift)} "
+              f"(the object itself: {fmt(object_rate)})")
+        if args.detail:  # the heaviest robot keypoints' rates at the last step
+            print("      the heaviest robot keypoints at the last step, px per mm of the placement: " + "; ".join(
+                f"{k} (w {roles.robot[k]:.2f}) {fmt(px_per_mm(kp[:, -1, k]))}" for k in np.argsort(-roles.robot)[:6]))
         if args.detail:  # the keypoints that track the object best on their own, with their object weights
             per_step = 1000 * np.stack([_fit_errors(obj[:, t], where[:, t]) for t in range(n_t)], 1)  # mm [P, T]
             print("      the object from the centroid fitted per step, RMS (mm) at each step: " +
