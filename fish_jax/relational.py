@@ -137,19 +137,15 @@ def _sitting_on(kp, object_at, sigma):
     return jnp.exp(-(d2 - d2.min()) / (2 * sigma ** 2))
 
 
-def _object_offsets(z, roles, object_z=None):
-    """z [..., 2K] -> [..., K, 2]: each keypoint's offset from the object keypoints' weighted
-    centroid, read off `object_z` (broadcast against z; default: z itself)."""
+def _object_offsets(z, roles):
+    """z [..., 2K] -> [..., K, 2]: each keypoint's offset from the object keypoints' weighted centroid."""
     kp = _keypoints(z)
-    obj = kp if object_z is None else _keypoints(object_z)
-    return kp - jnp.einsum("...kd,k->...d", obj, roles.object)[..., None, :]
+    return kp - jnp.einsum("...kd,k->...d", kp, roles.object)[..., None, :]
 
 
-def relational_features(z: jax.Array, roles: KeypointRoles, object_z: jax.Array | None = None) -> jax.Array:
-    """z [..., 2K] -> [..., 2K]: sqrt(robot weight) x (keypoint - object centroid), flattened;
-    the centroid read off `object_z` where given (broadcast against z: e.g. the episode's
-    first frame), else off z."""
-    return _flat(_object_offsets(z, roles, object_z) * jnp.sqrt(roles.robot)[:, None])
+def relational_features(z: jax.Array, roles: KeypointRoles) -> jax.Array:
+    """z [..., 2K] -> [..., 2K]: sqrt(robot weight) x (keypoint - object centroid), flattened."""
+    return _flat(_object_offsets(z, roles) * jnp.sqrt(roles.robot)[:, None])
 
 
 def robot_offsets(z: jax.Array, roles: KeypointRoles) -> jax.Array:

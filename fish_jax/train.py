@@ -48,7 +48,6 @@ ROT_METHODS = ("rot", "rdac", "irl")
 BASES = ("vinn", "openloop", "bc")  # FISH's base policies
 SCHEDULES = ("rounds", "interleaved")
 OT_FEATURES = ("z", "relational")
-OT_OBJECTS = ("each", "first")
 AGENT_FEATURES = ("z", "relational", "deviation")
 DEVIATION_SCALES = ("motion", "placements")
 GUIDANCE = ("guided", "semi", "unguided")  # the offsets' subspace (the paper's Table 2)
@@ -59,12 +58,10 @@ PAPER_FEATURE_DIM = 512  # the width DDPGConfig's action tiles are given for
 def make_ot_view(config: "TrainConfig", roles=None) -> Callable:
     """What the OT reward compares, as `config` says: z -> z, z[..., ot_dims], or relational
     keypoint features (`roles`: fish_jax.relational.keypoint_roles); the same view applies
-    to rollout and demo features, episodes [..., T+1, D]."""
+    to rollout and demo features."""
     if config.ot_features == "relational":
         if roles is None:
             raise ConfigError("ot_features='relational' needs keypoint roles")
-        if config.ot_object == "first":
-            return lambda z: relational_features(z, roles, z[..., :1, :])
         return lambda z: relational_features(z, roles)
     if config.ot_dims is not None:
         idx = np.asarray(config.ot_dims)
@@ -158,10 +155,6 @@ class TrainConfig:
     # "z", or "relational": the keypoint encoder's robot keypoints relative to the placed
     # object, roles read off the demos (fish_jax.relational).
     ot_features: str = struct.field(pytree_node=False, default="z")
-    # Where the relational OT features read the object: on "each" frame, or on the
-    # episode's "first" (the robot at home, clear of it; a static object the robot nears
-    # and covers is then located where it stands).
-    ot_object: str = struct.field(pytree_node=False, default="each")
     # What the actor and critic see: z (the paper's), or "relational" (keypoint encoder):
     # the robot keypoints' offsets from the placed object's, at unit RMS over the demo
     # frames (fish_jax.relational.robot_offsets / robot_offsets_scale; roles read off the demos).
@@ -358,11 +351,6 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"unknown OT features {config.ot_features!r}; valid: {', '.join(OT_FEATURES)}")
     if config.ot_features == "relational" and (config.encoder != "keypoints" or config.ot_dims is not None):
         raise ConfigError("ot_features='relational' needs the keypoint encoder (encoder='keypoints') and no ot_dims")
-    if config.ot_object not in OT_OBJECTS:
-        raise ConfigError(f"unknown ot_object {config.ot_object!r}; valid: {', '.join(OT_OBJECTS)}")
-    if config.ot_object == "first" and config.ot_features != "relational":
-        raise ConfigError("ot_object='first' reads the object for the relational OT features: it needs "
-                          "ot_features='relational'")
     if config.agent_features not in AGENT_FEATURES:
         raise ConfigError(f"unknown agent features {config.agent_features!r}; valid: {', '.join(AGENT_FEATURES)}")
     if config.deviation_scale not in DEVIATION_SCALES:

@@ -98,22 +98,6 @@ def test_robot_offsets_are_the_robot_keypoints_relative_to_the_object():
     np.testing.assert_allclose(moved, off, atol=1e-6)
 
 
-def test_features_read_the_object_where_told():
-    """With the first frame's z as the object's, the object keypoints' later moves (an object
-    the robot nears and covers) leave the features as they were at the first frame's object."""
-    kp = _demos()
-    roles = keypoint_roles(_z(kp))
-    first, later = kp[1, 0], kp[1, 7]
-    f = jax.jit(relational_features)
-    want = np.asarray(f(_z(later), roles))  # the demos' object stands still: first frame's centroid = later's
-    np.testing.assert_allclose(np.asarray(f(_z(later), roles, _z(first))), want, atol=1e-5)
-    covered = later.at[2:4].add(jnp.array([0.2, -0.1]))  # the object's keypoints drift, the robot's do not
-    np.testing.assert_allclose(np.asarray(f(_z(covered), roles, _z(first))), want, atol=1e-5)
-    assert not np.allclose(np.asarray(f(_z(covered), roles)), np.asarray(f(_z(later), roles)))
-    episode = _z(kp[1])  # [T+1, 2K], the first frame broadcast over the episode
-    np.testing.assert_allclose(np.asarray(f(episode, roles, episode[:1]))[7], want, atol=1e-5)
-
-
 def test_robot_offsets_scale_gives_unit_rms_on_the_demo_frames():
     z = _z(_demos())
     roles = keypoint_roles(z)

@@ -44,10 +44,6 @@ def test_config_errors(peg_env):
         make_train(fns, demos, TrainConfig(encoder="identity", agent_features="pixels"))
     with pytest.raises(ConfigError, match="needs the keypoint encoder"):
         make_train(fns, demos, TrainConfig(encoder="identity", agent_features="relational"))
-    with pytest.raises(ConfigError, match="valid: each, first"):
-        make_train(fns, demos, TrainConfig(encoder="identity", ot_object="last"))
-    with pytest.raises(ConfigError, match="ot_object='first' .* needs ot_features='relational'"):
-        make_train(fns, demos, TrainConfig(encoder="identity", ot_object="first"))
     with pytest.raises(ConfigError, match="object term .* needs the keypoint encoder, got 'identity'"):
         make_train(fns, demos, TrainConfig(encoder="identity", bc_object_weight=1.0))
     one = Demos(pixels=jnp.zeros((1, 21, 84, 84, 3), jnp.uint8), actions=jnp.zeros((1, 20, 3)))
@@ -174,18 +170,3 @@ def test_ot_epsilon_reaches_the_reward(peg_env):
         want = jax.vmap(lambda f: ot_rewards(f, ctx.demo_feats, cost="euclidean", epsilon=eps)[0])(z)[:, 1:]
         np.testing.assert_allclose(got[eps], np.asarray(want), rtol=1e-5, atol=1e-6)
     assert not np.allclose(got[0.01], got[0.1])
-
-
-def test_ot_object_first_reads_the_object_off_each_episodes_first_frame():
-    """ot_object="first": the OT view of episodes [..., T+1, 2K] locates the object at their first frame."""
-    from fish_jax.relational import KeypointRoles, relational_features
-    from fish_jax.train import make_ot_view
-    roles = KeypointRoles(robot=jnp.array([1.0, 0.0, 0.0]), object=jnp.array([0.0, 1.0, 0.0]))
-    z = jax.random.normal(jax.random.PRNGKey(0), (2, 4, 6))  # 2 episodes, T+1 = 4, K = 3
-    first = make_ot_view(TrainConfig(encoder="keypoints", ot_features="relational", ot_object="first"), roles)
-    each = make_ot_view(TrainConfig(encoder="keypoints", ot_features="relational"), roles)
-    for e in range(2):
-        np.testing.assert_allclose(np.asarray(first(z)[e]), np.asarray(relational_features(z[e], roles, z[e, :1])),
-                                   atol=1e-6)
-    np.testing.assert_allclose(np.asarray(first(z)[:, 0]), np.asarray(each(z)[:, 0]), atol=1e-6)
-    assert not np.allclose(np.asarray(first(z)[:, 1:]), np.asarray(each(z)[:, 1:]))
