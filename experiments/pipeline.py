@@ -158,7 +158,7 @@ def build_config(args, env) -> TrainConfig:
 # an old run's record they count as equal at that value (a resume of the same config).
 RETIRED_FIELDS = {"play_episodes": 0, "bc_motion_weight": 1.0, "bc_play_batch": 8, "object_frame": "each",
                   "views": 1, "keypoints_per_view": False, "encoder_filters": 32, "observation": "pixels",
-                  "privileged": [], "agent_object": "each"}
+                  "privileged": [], "agent_object": "each", "ot_object": "each"}
 
 
 def config_differences(old: dict, record: dict) -> set:
