@@ -8,7 +8,8 @@ Each cell is one row (a method, or FISH with an ablation's override) on one task
 `experiments.run` run over the seeds on the task's fixed evaluation placements, in
 `--runs/<task>/<row>`.  The matrix is resumable: a finished cell (its metrics.json made
 with the same config) is read, never recomputed; an interrupted one resumes from its
-checkpoint.  A finished cell's config.json and metrics.json (and its history.json) are
+checkpoint; a cell whose config.json or metrics.json cannot be read is reported by path,
+and nothing runs unless `--recompute` asks for it to be run again.  A finished cell's config.json and metrics.json (and its history.json) are
 also kept beside the tables, in `--out/cells/<task>/<row>`, so that a checkout without the
 run folders reads them too.  Cells whose configs are equal are one run (FISH's row in the methods table
 is the guided row of the guidance table), and every cell of a recipe shares the phase-1
@@ -191,12 +192,39 @@ KEPT_FILES = ("config.json", "metrics.json")  # what a finished cell is
 KEPT_TOO = ("history.json",)  # kept beside them where the run wrote it (its per-round curve)
 
 
+METRICS_KEYS = ("success_per_seed", "success_mean", "success_ci95", "seeds")  # what a table reads
+
+
+class CorruptCell(Exception):
+    """A cell's config.json or metrics.json that cannot be read as a finished run's."""
+
+    def __init__(self, path: str, why: str):
+        super().__init__(f"{path}: {why}")
+        self.path = path
+
+
+def _read_json(path: str, keys=()) -> dict:
+    try:
+        with open(path) as f:
+            data = json.load(f)
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise CorruptCell(path, f"not readable as JSON ({e})") from None
+    missing = [k for k in keys if not isinstance(data, dict) or k not in data]
+    if not isinstance(data, dict) or missing:
+        raise CorruptCell(path, f"lacks {', '.join(missing) or 'an object'}")
+    return data
+
+
 def _finished_in(folder, record) -> bool:
+    """Whether `folder` holds a run finished with `record`'s config (CorruptCell if its files
+    cannot be read)."""
     from experiments.pipeline import config_differences
     if folder is None or not all(os.path.exists(os.path.join(folder, f)) for f in KEPT_FILES):
         return False
-    with open(os.path.join(folder, "config.json")) as f:
-        return not config_differences(json.load(f), record)
+    if config_differences(_read_json(os.path.join(folder, "config.json")), record):
+        return False
+    _read_json(os.path.join(folder, "metrics.json"), METRICS_KEYS)
+    return True
 
 
 def finished_folder(cell: Cell):
@@ -207,17 +235,29 @@ def finished_folder(cell: Cell):
 
 def cell_state(cell: Cell) -> str:
     """'done' (metrics.json with this cell's config, in its run folder or kept), 'partial'
-    (a checkpoint to resume), 'stale' (made with another config) or 'todo'."""
+    (a checkpoint to resume), 'stale' (made with another config), 'corrupt' (a config.json
+    or metrics.json that cannot be read: `corrupt_file`) or 'todo'."""
+    return _state_and_problem(cell)[0]
+
+
+def corrupt_file(cell: Cell) -> CorruptCell | None:
+    """What makes a cell 'corrupt' (the file's path and why), else None."""
+    return _state_and_problem(cell)[1]
+
+
+def _state_and_problem(cell):
     from experiments.pipeline import config_differences
-    if finished_folder(cell) is not None:
-        return "done"
-    config = os.path.join(cell.out, "config.json")
-    if not os.path.exists(config):
-        return "todo"
-    with open(config) as f:
-        if config_differences(json.load(f), cell.record):
-            return "stale"
-    return "partial" if os.path.exists(os.path.join(cell.out, "checkpoints", "latest")) else "todo"
+    try:
+        if finished_folder(cell) is not None:
+            return "done", None
+        config = os.path.join(cell.out, "config.json")
+        if not os.path.exists(config):
+            return "todo", None
+        if config_differences(_read_json(config), cell.record):
+            return "stale", None
+    except CorruptCell as e:
+        return "corrupt", e
+    return ("partial" if os.path.exists(os.path.join(cell.out, "checkpoints", "latest")) else "todo"), None
 
 
 def keep(cell: Cell) -> None:
@@ -238,8 +278,7 @@ def run_cell(cell: Cell, state: str) -> None:
 
 
 def read_cell(cell: Cell) -> dict:
-    with open(os.path.join(finished_folder(cell), "metrics.json")) as f:
-        m = json.load(f)
+    m = _read_json(os.path.join(finished_folder(cell), "metrics.json"), METRICS_KEYS)
     return {"per_seed": m["success_per_seed"], "mean": m["success_mean"], "ci95": m["success_ci95"],
             "seconds": m.get("timing_s", {}).get("total"), "seeds": m["seeds"]}
 
@@ -373,6 +412,9 @@ def main(argv=None) -> dict:
     p.add_argument("--list", action="store_true", help="print the cells and their state, run nothing")
     p.add_argument("--no-run", action="store_true", help="write the tables from the finished cells only; "
                                                         "the others show as not run")
+    p.add_argument("--recompute", action="store_true", help="run again the cells whose config.json or "
+                                                           "metrics.json cannot be read (otherwise reported, "
+                                                           "and nothing runs)")
     args = p.parse_args(argv)
     from experiments.devices import DeviceError, configure
     try:  # before anything starts JAX's backend (a task's MJX model does)
@@ -407,9 +449,17 @@ def main(argv=None) -> dict:
         for (key, label, task), c in cells.items():
             missing = next(r.missing for r in TABLES[key].rows if r.label == label)
             state = (f"cannot run: {missing}" if missing else "not run (--methods)") if c is None \
+                else f"corrupt  {corrupt_file(c)}" if todo[c.out][1] == "corrupt" \
                 else f"{todo[c.out][1]:8s} {finished_folder(c) or c.out}"
             print(f"{key:11s} {label:40s} {task:20s} {state}")
         return {}
+    corrupt = [c for c, s in todo.values() if s == "corrupt"]
+    for c in corrupt:
+        print(f"[tables] corrupt cell result: {corrupt_file(c)}", file=sys.stderr)
+    if corrupt and not (args.recompute or args.no_run):
+        print(f"[tables] nothing was run: pass --recompute to run the {len(corrupt)} corrupt cell(s) again",
+              file=sys.stderr)
+        sys.exit(1)
     unfinished = [(c, s) for c, s in todo.values() if s != "done"]
     runs = [] if args.no_run else unfinished
     print(f"[tables] {len(todo)} run(s) for {len(cells)} cell(s): {len(todo) - len(unfinished)} done, "

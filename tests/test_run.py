@@ -535,6 +535,37 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
     assert [r["cells"] for r in again["methods"]["rows"]] == [r["cells"] for r in last["methods"]["rows"]]
 
 
+def test_tables_report_a_corrupt_cell_by_path_and_recompute_it_only_when_asked(full_run, tmp_path, cache, capsys):
+    """A finished cell's metrics.json cut short: --list and a run name the file, the run
+    exits non-zero having run nothing, --no-run leaves the cell out, --recompute runs it."""
+    from experiments import tables
+    runs, out = str(tmp_path / "runs"), str(tmp_path / "out")
+    argv = ["--quick", "--tables", "methods", "--tasks", "peg_in_cup", "--methods", "openloop", "--runs", runs,
+            "--out", out, "--cache-dir", cache]
+    first = tables.main(argv)
+    for folder in (runs, os.path.join(out, "cells")):  # the run and its kept copy
+        path = os.path.join(folder, "peg_in_cup", "openloop", "metrics.json")
+        text = open(path).read()
+        with open(path, "w") as f:
+            f.write(text[: len(text) // 2])
+    bad = os.path.join(runs, "peg_in_cup", "openloop", "metrics.json")
+    capsys.readouterr()
+    tables.main(argv + ["--list"])
+    assert any(l.split()[-1] != bad and "corrupt" in l and bad in l for l in capsys.readouterr().out.splitlines())
+    with pytest.raises(SystemExit) as e:
+        tables.main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 1 and f"corrupt cell result: {bad}: not readable as JSON" in err and "--recompute" in err
+    assert open(bad).read() == text[: len(text) // 2]  # nothing ran
+    summary = tables.main(argv + ["--no-run"])
+    assert {r["label"]: r for r in summary["methods"]["rows"]}["open-loop"]["cells"]["peg_in_cup"] is None
+    capsys.readouterr()
+    again = tables.main(argv + ["--recompute"])
+    assert "1 to run" in capsys.readouterr().err and json.load(open(bad))["success_per_seed"]
+    cell = lambda s: {r["label"]: r for r in s["methods"]["rows"]}["open-loop"]["cells"]["peg_in_cup"]
+    assert cell(again)["per_seed"] == cell(first)["per_seed"]
+
+
 def test_tables_list_every_cell_and_bad_flags(tmp_path, cache, capsys):
     from experiments import tables
     tables.main(["--list", "--tasks", "peg_in_cup", "--runs", str(tmp_path), "--out", str(tmp_path / "out"),
