@@ -206,6 +206,7 @@ def phase1(program, cfg, env, demos, seeds, k_bc, cache_dir, mesh=None):
     variant = "" if cfg.encoder == "dense" else f"_{cfg.encoder}"  # the paper's recipe keeps the old names
     variant += f"_aux{cfg.bc_aux_weight:g}" if cfg.bc_aux_weight else ""
     variant += f"_obj{cfg.bc_object_weight:g}x{cfg.bc_object_frames}" if cfg.bc_object_weight else ""
+    variant += f"_eq{cfg.bc_equivariance_weight:g}" if cfg.bc_equivariance_weight else ""
     variant += f"_weights{weights_digest(cfg.encoder_weights)}" if cfg.encoder_weights else ""
     paths = [os.path.join(cache_dir, env.name,
                           f"bc_seed{s}_steps{cfg.bc_steps}_b{cfg.bc_batch}_pad{cfg.bc_pad}{variant}_{digest}")

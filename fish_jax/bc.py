@@ -11,7 +11,12 @@ Optionally (`object_weight > 0`, keypoint encoder) first frames at other placeme
 no actions, ask the keypoints to locate the placed object: their target is the object's
 image location read off the frames' differences (`fish_jax.object_location`), and the
 loss is the squared distance from it to the *nearest* keypoint, so one keypoint comes to
-sit on the object while the others stay free for BC (docs/one-demo.md)."""
+sit on the object while the others stay free for BC (docs/one-demo.md).
+
+Optionally (`equivariance_weight > 0`, keypoint encoder) the keypoints are asked to move
+with the image: a few of the batch's frames are shifted a second time, and each keypoint's
+move between the two crops should equal the shift between them (the random shift alone
+teaches the action head to ignore a shift, which keypoints that jump satisfy as well)."""
 from __future__ import annotations
 
 from typing import NamedTuple
@@ -22,7 +27,9 @@ import jax.numpy as jnp
 import optax
 
 from fish_jax.encoder import Encoder, random_shift, random_shift_with_offsets
-from fish_jax.object_location import first_frame_object_pixels, pixels_to_keypoints, shifted_pixels
+from fish_jax.object_location import first_frame_object_pixels, keypoint_pixel, pixels_to_keypoints, shifted_pixels
+
+EQUIVARIANCE_BATCH = 8  # frames of each BC batch shifted a second time for the equivariance term
 
 
 class BCHead(nn.Module):
@@ -91,20 +98,36 @@ def bc_init(rng, model: BCPolicy, obs_shape, lr: float = 1e-4) -> BCState:
 
 
 def bc_loss(params, model: BCPolicy, obs, actions, remaining=None, aux_weight: float = 0.0,
-            object_obs=None, object_targets=None, object_weight: float = 0.0):
+            object_obs=None, object_targets=None, object_weight: float = 0.0,
+            shifted_obs=None, shift=None, equivariance_weight: float = 0.0):
     """Action MSE, plus `aux_weight` x the remaining-motion MSE when the model has that head,
     plus `object_weight` x `object_keypoint_loss` on `object_obs` [b', H, W, C] with their
-    targets [b', 2] in keypoint coordinates."""
+    targets [b', 2] in keypoint coordinates, plus `equivariance_weight` x
+    `equivariance_loss` of `shifted_obs` [e, H, W, C] (obs[:e] shifted by `shift` [e, 2],
+    keypoint units)."""
     with_objects = object_obs is not None and object_weight > 0
-    both = jnp.concatenate([obs, object_obs]) if with_objects else obs
+    with_shifts = shifted_obs is not None and equivariance_weight > 0
+    both = jnp.concatenate([obs] + ([object_obs] if with_objects else []) + ([shifted_obs] if with_shifts else []))
     z, act, rem = model.apply(params, both, method=BCPolicy.features_and_heads)
     b = obs.shape[0]
+    b_obj = b + (object_obs.shape[0] if with_objects else 0)
     loss = jnp.mean((act[:b] - actions) ** 2)
     if rem is not None and aux_weight > 0:
         loss = loss + aux_weight * jnp.mean((rem[:b] - remaining) ** 2)
     if with_objects:
-        loss = loss + object_weight * object_keypoint_loss(z[b:], object_targets)
+        loss = loss + object_weight * object_keypoint_loss(z[b:b_obj], object_targets)
+    if with_shifts:
+        loss = loss + equivariance_weight * equivariance_loss(z[:shifted_obs.shape[0]], z[b_obj:], shift)
     return loss
+
+
+def equivariance_loss(z, z_shifted, shift):
+    """Mean over frames and keypoints of the squared difference between each keypoint's move
+    from z [e, 2K] to z_shifted [e, 2K] (all x, then all y) and the image's shift [e, 2] (x, y)."""
+    k = z.shape[-1] // 2
+    dx = z_shifted[:, :k] - z[:, :k] - shift[:, :1]
+    dy = z_shifted[:, k:] - z[:, k:] - shift[:, 1:]
+    return jnp.mean(dx ** 2 + dy ** 2)
 
 
 def object_keypoint_loss(z, targets):
@@ -115,6 +138,14 @@ def object_keypoint_loss(z, targets):
     return jnp.mean(jnp.min(d2, -1))
 
 
+def crop_move(offsets_from, offsets_to, pad: int, image_hw):
+    """How far the image's content moves, in keypoint units (x, y) [..., 2], from random-shift
+    crops at `offsets_from` to crops at `offsets_to` (int [..., 2], row and column)."""
+    origin = jnp.zeros(offsets_from.shape[:-1] + (2,))  # where the image's pixel (0, 0) lands
+    px = shifted_pixels(origin, offsets_to, pad) - shifted_pixels(origin, offsets_from, pad)
+    return px * jnp.array([keypoint_pixel(image_hw[1]), keypoint_pixel(image_hw[0])])
+
+
 def remaining_motion(actions):
     """Sum of each frame's remaining actions, [..., T, A] -> [..., T, A] (reverse cumsum over T)."""
     return jnp.flip(jnp.cumsum(jnp.flip(actions, -2), -2), -2)
@@ -122,18 +153,24 @@ def remaining_motion(actions):
 
 def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e-4, pad: int = 4,
               remaining=None, aux_weight: float = 0.0, object_obs=None, object_pixels=None,
-              object_weight: float = 0.0, frozen_encoder: bool = False):
+              object_weight: float = 0.0, frozen_encoder: bool = False, equivariance_weight: float = 0.0):
     """One Adam step on a batch with random-shift augmentation; returns (state, loss).
     `object_obs` [b', H, W, C] with their objects' pixel locations `object_pixels` [b', 2]
     (x, y): the object term (module doc), on frames shifted like the batch's.
+    `equivariance_weight` > 0: the equivariance term (module doc) on EQUIVARIANCE_BATCH frames.
     `frozen_encoder`: the encoder's gradient is zero (Adam then leaves it as it is)."""
-    obs = random_shift(rng, obs, pad)
-    targets = None
+    raw = obs
+    obs, batch_offs = random_shift_with_offsets(rng, obs, pad)
+    targets = shifted = shift = None
     if object_obs is not None and object_weight > 0:
         object_obs, offs = random_shift_with_offsets(jax.random.fold_in(rng, 1), object_obs, pad)
         targets = pixels_to_keypoints(shifted_pixels(object_pixels, offs, pad), obs.shape[-3:-1])
+    if equivariance_weight > 0:
+        e = min(EQUIVARIANCE_BATCH, obs.shape[0])
+        shifted, offs = random_shift_with_offsets(jax.random.fold_in(rng, 2), raw[:e], pad)
+        shift = crop_move(batch_offs[:e], offs, pad, obs.shape[-3:-1])
     loss, g = jax.value_and_grad(bc_loss)(state.params, model, obs, actions, remaining, aux_weight,
-                                          object_obs, targets, object_weight)
+                                          object_obs, targets, object_weight, shifted, shift, equivariance_weight)
     if frozen_encoder:
         g = {**g, "params": {**g["params"], "encoder": jax.tree.map(jnp.zeros_like, g["params"]["encoder"])}}
     upd, opt = optax.adam(lr).update(g, state.opt_state, state.params)
@@ -143,7 +180,7 @@ def bc_update(state: BCState, model: BCPolicy, obs, actions, rng, lr: float = 1e
 def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, batch_size: int = 64,
                 lr: float = 1e-4, pad: int = 4, aux_weight: float = 0.0, object_frames=None,
                 object_weight: float = 0.0, object_batch: int = 8, progress=None, progress_every: int = 100,
-                encoder_params=None):
+                encoder_params=None, equivariance_weight: float = 0.0):
     """BC on demos: pixels uint8[N, T+1, H, W, C], actions [N, T, A] -> (params, losses [steps]).
 
     Pairs (o_t, a_t) for t < T are sampled uniformly; a pure scan, vmappable over rng.
@@ -154,6 +191,7 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
     `jax.debug.callback`: host side, values unchanged) after every `progress_every` steps;
     the step is unbatched, so under vmap the pinned JAX calls it once per step (a printer
     should still tolerate one call per batch element).
+    `equivariance_weight` > 0 (keypoint encoder): the equivariance term (module doc).
     `encoder_params` (the encoder's subtree, e.g. `fish_jax.encoder_weights.load_encoder_params`):
     the encoder starts from them and stays frozen; BC trains the heads only.
     """
@@ -162,6 +200,8 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
     with_objects = object_frames is not None and object_weight > 0
     if with_objects and model.encoder_head != "keypoints":
         raise ValueError(f"object_weight > 0 needs the keypoint encoder, got encoder_head={model.encoder_head!r}")
+    if equivariance_weight > 0 and model.encoder_head != "keypoints":
+        raise ValueError(f"equivariance_weight > 0 needs the keypoint encoder, got encoder_head={model.encoder_head!r}")
     object_pixels = first_frame_object_pixels(object_frames) if with_objects else None
     n, t, a = actions.shape
     obs = pixels[:, :t].reshape((n * t,) + pixels.shape[2:])
@@ -185,7 +225,7 @@ def pretrain_bc(rng, model: BCPolicy, pixels, actions, *, steps: int = 1000, bat
             o_idx = jax.random.randint(jax.random.fold_in(k1, 1), (object_batch,), 0, object_frames.shape[0])
             o_obs, o_px = object_frames[o_idx], object_pixels[o_idx]
         s, loss = bc_update(s, model, obs[idx], acts[idx], k2, lr, pad, rem[idx], aux_weight,
-                            o_obs, o_px, object_weight, frozen)
+                            o_obs, o_px, object_weight, frozen, equivariance_weight)
         if progress is not None:
             jax.lax.cond((i + 1) % progress_every == 0, lambda: jax.debug.callback(progress, i + 1), lambda: None)
         return s, loss

@@ -75,7 +75,7 @@ _CHECKS = {
     "frames": _POSITIVE, "parallel_envs": _POSITIVE, "frames_per_update": _POSITIVE, "eval_every": _NON_NEGATIVE,
     "seed_frames": _NON_NEGATIVE, "bc_steps": _NON_NEGATIVE, "bc_batch": _POSITIVE, "knn_k": _POSITIVE,
     "bc_pad": _NON_NEGATIVE, "bc_lr": _POSITIVE, "bc_aux_weight": _NON_NEGATIVE, "reward_scale_target": _POSITIVE,
-    "feature_dim": _POSITIVE, "ot_epsilon": _POSITIVE, "bc_object_weight": _NON_NEGATIVE, "bc_object_frames": (lambda v: v >= 3, ">= 3"),
+    "feature_dim": _POSITIVE, "ot_epsilon": _POSITIVE, "bc_object_weight": _NON_NEGATIVE, "bc_equivariance_weight": _NON_NEGATIVE, "bc_object_frames": (lambda v: v >= 3, ">= 3"),
     "ddpg.offset_scale": _POSITIVE, "ddpg.actor_lr": _POSITIVE, "ddpg.critic_lr": _POSITIVE,
     "ddpg.tau": (lambda v: 0 < v <= 1, "in (0, 1]"), "ddpg.gamma": (lambda v: 0 <= v <= 1, "in [0, 1]"),
     "ddpg.std": _NON_NEGATIVE, "ddpg.std_clip": _NON_NEGATIVE,

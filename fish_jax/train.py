@@ -83,6 +83,9 @@ def roles_for(config: "TrainConfig", demo_feats, first_feats, demo_pixels=None, 
     the others' `first_frames` [E, H, W, C] (fish_jax.object_location)."""
     if not reads_roles(config):
         return None
+    if config.bc_equivariance_weight > 0 and config.encoder != "keypoints":
+        raise ConfigError(f"BC's equivariance term (bc_equivariance_weight > 0) needs the keypoint encoder, "
+                          f"got {config.encoder!r}")
     if config.bc_object_weight > 0:
         if demo_pixels is None or first_frames is None:
             raise ValueError("roles with BC's object term need the demos' pixels and the first frames")
@@ -190,6 +193,9 @@ class TrainConfig:
     # Weight of BC's object-location target (fish_jax.bc, keypoint encoder; 0 = none) and
     # how many placements' first frames (reset, no action) it reads, beside the demos'.
     bc_object_weight: float = struct.field(pytree_node=False, default=0.0)
+    # BC's equivariance term (keypoint encoder; fish_jax.bc): the keypoints asked to move
+    # with a shift of the image, at this weight.
+    bc_equivariance_weight: float = struct.field(pytree_node=False, default=0.0)
     bc_object_frames: int = struct.field(pytree_node=False, default=32)
     # A .npz of user-supplied encoder weights (fish_jax.encoder_weights) in place of BC's
     # encoder, frozen in phase 1 (the paper's pretrained encoders; None: BC trains its own).
@@ -412,7 +418,7 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
                            batch_size=config.bc_batch, lr=config.bc_lr, pad=config.bc_pad,
                            aux_weight=config.bc_aux_weight, object_frames=frames,
                            object_weight=config.bc_object_weight, progress=progress,
-                           encoder_params=encoder_params)
+                           encoder_params=encoder_params, equivariance_weight=config.bc_equivariance_weight)
 
     def encode(bc_params, pixels):
         if identity:

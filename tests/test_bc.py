@@ -107,3 +107,39 @@ def test_progress_reports_every_k_steps_and_leaves_the_result_unchanged():
     steps = [int(s) for s in seen]
     assert sorted(set(steps)) == [10, 20, 30] and len(steps) in (3, 6)  # once per step, or per step and seed
     jax.tree.map(np.testing.assert_array_equal, with_progress, plain)
+
+
+def test_crop_move_is_how_far_the_content_moves_between_two_crops():
+    """A single bright pixel, cropped at two offsets: its move (in keypoint units) is crop_move's."""
+    from fish_jax.bc import crop_move
+    from fish_jax.encoder import random_shift_with_offsets
+    from fish_jax.object_location import keypoint_pixel
+    img = jnp.zeros((6, H, H, 3), jnp.uint8).at[:, 14, 18].set(255)  # row 14, column 18
+    a, offs_a = random_shift_with_offsets(jax.random.PRNGKey(0), img, 4)
+    b, offs_b = random_shift_with_offsets(jax.random.PRNGKey(1), img, 4)
+    where = lambda x: np.stack(np.unravel_index(np.asarray(x[..., 0]).reshape(6, -1).argmax(1), (H, H)), 1)[:, ::-1]
+    moved_px = where(b) - where(a)  # (x, y)
+    assert np.abs(moved_px).max() > 0
+    np.testing.assert_allclose(np.asarray(crop_move(offs_a, offs_b, 4, (H, H))), moved_px * keypoint_pixel(H),
+                               rtol=1e-5, atol=1e-7)
+
+
+def test_equivariance_term_is_zero_for_keypoints_that_move_with_the_image():
+    from fish_jax.bc import equivariance_loss
+    z = jax.random.normal(jax.random.PRNGKey(0), (4, 10))  # K = 5 keypoints, x then y
+    shift = jax.random.normal(jax.random.PRNGKey(1), (4, 2))
+    moved = jnp.concatenate([z[:, :5] + shift[:, :1], z[:, 5:] + shift[:, 1:]], 1)
+    assert float(equivariance_loss(z, moved, shift)) < 1e-10
+    np.testing.assert_allclose(float(equivariance_loss(z, z, shift)), float(jnp.mean(jnp.sum(shift ** 2, 1))), rtol=1e-5)
+    pix, act = synthetic(seed=3)
+    model = BCPolicy(action_dim=2, hidden=32, encoder_head="keypoints")
+    params = bc_init(jax.random.PRNGKey(0), model, (H, H, 3)).params
+    obs, acts = pix[:, 0], act[:, 0]
+    plain = float(bc_loss(params, model, obs, acts))
+    with_term = float(bc_loss(params, model, obs, acts, shifted_obs=obs[:2], shift=jnp.full((2, 2), 0.1),
+                              equivariance_weight=2.0))
+    zk = model.apply(params, obs[:2], method=BCPolicy.encode)
+    np.testing.assert_allclose(with_term, plain + 2.0 * float(equivariance_loss(zk, zk, jnp.full((2, 2), 0.1))),
+                               rtol=1e-5)
+    with pytest.raises(ValueError, match="equivariance_weight > 0 needs the keypoint encoder"):
+        pretrain_bc(jax.random.PRNGKey(0), BCPolicy(action_dim=2), pix, act, steps=1, equivariance_weight=1.0)

@@ -46,6 +46,8 @@ def test_config_errors(peg_env):
         make_train(fns, demos, TrainConfig(encoder="identity", agent_features="relational"))
     with pytest.raises(ConfigError, match="object term .* needs the keypoint encoder, got 'identity'"):
         make_train(fns, demos, TrainConfig(encoder="identity", bc_object_weight=1.0))
+    with pytest.raises(ConfigError, match="equivariance term .* needs the keypoint encoder, got 'identity'"):
+        make_train(fns, demos, TrainConfig(encoder="identity", bc_equivariance_weight=1.0))
     one = Demos(pixels=jnp.zeros((1, 21, 84, 84, 3), jnp.uint8), actions=jnp.zeros((1, 20, 3)))
     with pytest.raises(ConfigError, match="first round's 1 episodes give 2; raise parallel_envs"):
         make_train(common.env_fns(peg_env), one, TrainConfig(encoder="keypoints", bc_object_weight=1.0, parallel_envs=1,
