@@ -83,9 +83,6 @@ def roles_for(config: "TrainConfig", demo_feats, first_feats, demo_pixels=None, 
     the others' `first_frames` [E, H, W, C] (fish_jax.object_location)."""
     if not reads_roles(config):
         return None
-    if config.bc_equivariance_weight > 0 and config.encoder != "keypoints":
-        raise ConfigError(f"BC's equivariance term (bc_equivariance_weight > 0) needs the keypoint encoder, "
-                          f"got {config.encoder!r}")
     if config.bc_object_weight > 0:
         if demo_pixels is None or first_frames is None:
             raise ValueError("roles with BC's object term need the demos' pixels and the first frames")
@@ -363,6 +360,9 @@ def make_train(env_fns: EnvFns, demos: Demos, config: TrainConfig) -> Program:
         raise ConfigError(f"unknown deviation scale {config.deviation_scale!r}; valid: {', '.join(DEVIATION_SCALES)}")
     if config.agent_features != "z" and config.encoder != "keypoints":
         raise ConfigError(f"agent_features={config.agent_features!r} needs the keypoint encoder")
+    if config.bc_equivariance_weight > 0 and config.encoder != "keypoints":
+        raise ConfigError(f"BC's equivariance term (bc_equivariance_weight > 0) needs the keypoint encoder, "
+                          f"got {config.encoder!r}")
     if config.bc_object_weight > 0:
         if config.encoder != "keypoints":
             raise ConfigError(f"BC's object term (bc_object_weight > 0) needs the keypoint encoder, got {config.encoder!r}")
