@@ -9,9 +9,9 @@ Each cell is one row (a method, or FISH with an ablation's override) on one task
 `--runs/<task>/<row>`.  The matrix is resumable: a finished cell (its metrics.json made
 with the same config) is read, never recomputed; an interrupted one resumes from its
 checkpoint; a cell whose config.json or metrics.json cannot be read is reported by path,
-and nothing runs unless `--recompute` asks for it to be run again.  A finished cell's config.json and metrics.json (and its history.json) are
-also kept beside the tables, in `--out/cells/<task>/<row>`, so that a checkout without the
-run folders reads them too.  Cells whose configs are equal are one run (FISH's row in the methods table
+and nothing runs unless `--recompute` asks for it to be run again.  A finished cell's
+config.json and metrics.json (and its history.json) are also kept beside the tables, in
+`--out/cells/<task>/<row>`, so that a checkout without the run folders reads them too.  Cells whose configs are equal are one run (FISH's row in the methods table
 is the guided row of the guidance table), and every cell of a recipe shares the phase-1
 cache (`--cache-dir`).  Cells skip the reward check and the media (`experiments.run`
 gives both).

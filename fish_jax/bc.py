@@ -26,7 +26,7 @@ import jax
 import jax.numpy as jnp
 import optax
 
-from fish_jax.encoder import Encoder, random_shift, random_shift_with_offsets
+from fish_jax.encoder import Encoder, random_shift_with_offsets
 from fish_jax.object_location import first_frame_object_pixels, keypoint_pixel, pixels_to_keypoints, shifted_pixels
 
 EQUIVARIANCE_BATCH = 8  # frames of each BC batch shifted a second time for the equivariance term
@@ -107,7 +107,8 @@ def bc_loss(params, model: BCPolicy, obs, actions, remaining=None, aux_weight: f
     keypoint units)."""
     with_objects = object_obs is not None and object_weight > 0
     with_shifts = shifted_obs is not None and equivariance_weight > 0
-    both = jnp.concatenate([obs] + ([object_obs] if with_objects else []) + ([shifted_obs] if with_shifts else []))
+    parts = [obs] + ([object_obs] if with_objects else []) + ([shifted_obs] if with_shifts else [])
+    both = jnp.concatenate(parts) if len(parts) > 1 else obs
     z, act, rem = model.apply(params, both, method=BCPolicy.features_and_heads)
     b = obs.shape[0]
     b_obj = b + (object_obs.shape[0] if with_objects else 0)

@@ -109,6 +109,7 @@ def main(argv=None):
     model = bc_policy(cfg, env.action_size)
 
     px_per_mm = lambda y: _px_per_mm(np.asarray(placements), y, obs.shape[-2])
+
     def episode(placement):
         s = env.reset(jax.random.PRNGKey(0), placement)
 
