@@ -32,17 +32,3 @@ def peg_env():
 def peg_demos(peg_env):
     from envs.demos import collect_demos
     return collect_demos(peg_env)
-
-
-# The files that take minutes, longest first (a fresh clone's `make test`, docs/test-suite.md).
-# With two workers taking whole files (--dist loadfile, --no-loadscope-reorder), the
-# queue's order is the collection's: a long file left to the end keeps one worker busy
-# while the other stands idle.
-LONG_FILES = ("test_run.py", "test_bagel_flip.py", "test_sharding.py", "test_readme.py", "test_env.py",
-              "test_bench.py", "test_key_insertion.py", "test_rot.py", "test_privileged_isolation.py",
-              "test_one_demo.py")
-
-
-def pytest_collection_modifyitems(items):
-    rank = {name: i for i, name in enumerate(LONG_FILES)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FILES)))  # stable: in-file order kept
