@@ -11,7 +11,8 @@ with the same config) is read, never recomputed; an interrupted one resumes from
 checkpoint; a cell whose config.json or metrics.json cannot be read is reported by path,
 and nothing runs unless `--recompute` asks for it to be run again.  A finished cell's
 config.json and metrics.json (and its history.json) are also kept beside the tables, in
-`--out/cells/<task>/<row>`, so that a checkout without the run folders reads them too.  Cells whose configs are equal are one run (FISH's row in the methods table
+`--out/cells/<task>/<row>`, so that a checkout without the run folders reads them too.
+Cells whose configs are equal are one run (FISH's row in the methods table
 is the guided row of the guidance table), and every cell of a recipe shares the phase-1
 cache (`--cache-dir`).  Cells skip the reward check and the media (`experiments.run`
 gives both).
@@ -233,19 +234,11 @@ def finished_folder(cell: Cell):
     return next((d for d in (cell.out, cell.kept) if _finished_in(d, cell.record)), None)
 
 
-def cell_state(cell: Cell) -> str:
-    """'done' (metrics.json with this cell's config, in its run folder or kept), 'partial'
-    (a checkpoint to resume), 'stale' (made with another config), 'corrupt' (a config.json
-    or metrics.json that cannot be read: `corrupt_file`) or 'todo'."""
-    return _state_and_problem(cell)[0]
-
-
-def corrupt_file(cell: Cell) -> CorruptCell | None:
-    """What makes a cell 'corrupt' (the file's path and why), else None."""
-    return _state_and_problem(cell)[1]
-
-
-def _state_and_problem(cell):
+def cell_state(cell: Cell) -> tuple[str, CorruptCell | None]:
+    """The cell's state: 'done' (metrics.json with this cell's config, in its run folder or
+    kept), 'partial' (a checkpoint to resume), 'stale' (made with another config), 'corrupt'
+    (a config.json or metrics.json that cannot be read) or 'todo'; with 'corrupt', the
+    CorruptCell naming the file and why (else None)."""
     from experiments.pipeline import config_differences
     try:
         if finished_folder(cell) is not None:
@@ -442,20 +435,21 @@ def main(argv=None) -> dict:
                      kept_dir=os.path.join(args.out, "cells"))
     except SystemExit as e:  # experiments.run refused a cell's flags (its message is printed)
         sys.exit(e.code)
-    todo = {}
+    todo, problems = {}, {}  # by run folder: (cell, state); a corrupt cell's CorruptCell
     for c in {c.out: c for c in cells.values() if c is not None}.values():
-        todo[c.out] = (c, cell_state(c))
+        state, problems[c.out] = cell_state(c)
+        todo[c.out] = (c, state)
     if args.list:
         for (key, label, task), c in cells.items():
             missing = next(r.missing for r in TABLES[key].rows if r.label == label)
             state = (f"cannot run: {missing}" if missing else "not run (--methods)") if c is None \
-                else f"corrupt  {corrupt_file(c)}" if todo[c.out][1] == "corrupt" \
+                else f"corrupt  {problems[c.out]}" if todo[c.out][1] == "corrupt" \
                 else f"{todo[c.out][1]:8s} {finished_folder(c) or c.out}"
             print(f"{key:11s} {label:40s} {task:20s} {state}")
         return {}
     corrupt = [c for c, s in todo.values() if s == "corrupt"]
     for c in corrupt:
-        print(f"[tables] corrupt cell result: {corrupt_file(c)}", file=sys.stderr)
+        print(f"[tables] corrupt cell result: {problems[c.out]}", file=sys.stderr)
     if corrupt and not (args.recompute or args.no_run):
         print(f"[tables] nothing was run: pass --recompute to run the {len(corrupt)} corrupt cell(s) again",
               file=sys.stderr)
@@ -481,7 +475,7 @@ def main(argv=None) -> dict:
     for c, state in todo.values():  # cells finished by an earlier call (those run above are kept)
         if state == "done":
             keep(c)
-    finished = {out for out, (c, _) in todo.items() if cell_state(c) == "done"}  # --no-run: the others stay out
+    finished = {out for out, (c, _) in todo.items() if cell_state(c)[0] == "done"}  # --no-run: the others stay out
     results = {k: read_cell(c) for k, c in cells.items() if c is not None and c.out in finished}
     summary = summarize(cells, results)
     os.makedirs(args.out, exist_ok=True)

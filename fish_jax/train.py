@@ -190,10 +190,10 @@ class TrainConfig:
     # Weight of BC's object-location target (fish_jax.bc, keypoint encoder; 0 = none) and
     # how many placements' first frames (reset, no action) it reads, beside the demos'.
     bc_object_weight: float = struct.field(pytree_node=False, default=0.0)
+    bc_object_frames: int = struct.field(pytree_node=False, default=32)
     # BC's equivariance term (keypoint encoder; fish_jax.bc): the keypoints asked to move
     # with a shift of the image, at this weight.
     bc_equivariance_weight: float = struct.field(pytree_node=False, default=0.0)
-    bc_object_frames: int = struct.field(pytree_node=False, default=32)
     # A .npz of user-supplied encoder weights (fish_jax.encoder_weights) in place of BC's
     # encoder, frozen in phase 1 (the paper's pretrained encoders; None: BC trains its own).
     encoder_weights: str | None = struct.field(pytree_node=False, default=None)
