@@ -7,11 +7,12 @@ the sweeps, the diagnostics and the benchmarks all start from `make_config`.
 
 - `fish`: the project's default (ARCHITECTURE.md, "Departures from the paper"): a
   keypoint encoder trained by BC with the remaining-motion target and the object term
-  (first frames at 32 other placements put a keypoint on the placed object), the OT reward on
+  (first frames at 32 other placements put a keypoint on the placed object) and the
+  equivariance term (keypoints move with a shift of the image), the OT reward on
   relational keypoint features with the Euclidean cost, an open-loop base with the actor
   and critic seeing the rollout's deviation from the replayed demo, persistent
   exploration noise, critic warm-up and delayed actor updates at width 256, learning
-  rates 3e-4.
+  rates 3e-4, one update per online frame.
 - `paper`: the paper's and the authors' code's hyperparameters: the dense encoder, z for
   actor, critic and OT, the cosine cost, width 1024, i.i.d. noise std 0.1 clipped at 0.3,
   no critic warm-up or actor delay, the task's own base.  The one concession to the CPU
@@ -43,8 +44,9 @@ def fish(task: TaskFacts) -> TrainConfig:
     return TrainConfig(
         method="fish", base="openloop", reward="ot",
         encoder="keypoints", bc_steps=task.bc_steps, bc_batch=32, bc_pad=4, bc_aux_weight=1.0,
-        bc_object_weight=10.0, bc_object_frames=32, ot_features="relational", ot_cost="euclidean", agent_features="deviation",
-        seed_frames=task.seed_frames,
+        bc_object_weight=10.0, bc_object_frames=32, bc_equivariance_weight=10.0,
+        ot_features="relational", ot_cost="euclidean", agent_features="deviation",
+        seed_frames=task.seed_frames, frames_per_update=1,
         ddpg=DDPGConfig(hidden=256, actor_lr=3e-4, critic_lr=3e-4, critic_warmup=100, actor_delay=2,
                         noise_corr=0.9, std=0.3, std_clip=0.6))
 
