@@ -177,7 +177,7 @@ def test_the_methods_bad_configs_are_refused(peg_env, peg_demos):
     cases = {"schedule": (base.replace(method="rot", schedule="interleaved"), "rounds schedule only"),
              "irl": (base.replace(method="irl"), "bc_steps must be 0"),
              "identity": (base.replace(method="rot", encoder="identity", ot_features="z", agent_features="z",
-                                       bc_object_weight=0.0, bc_aux_weight=0.0), "no BC encoder")}
+                                       bc_object_weight=0.0, bc_equivariance_weight=0.0, bc_aux_weight=0.0), "no BC encoder")}
     for name, (cfg, message) in cases.items():
         with pytest.raises(ConfigError, match=message):
             make_train(*common.train_inputs(peg_env, peg_demos, cfg), cfg)

@@ -30,6 +30,6 @@ def state_observation(env: Env, demos) -> tuple[EnvFns, Demos]:
 def state_overrides(env: Env) -> list[str]:
     """The config fields the state diagnostic sets: z = the features as they are, the OT
     reward and the agent on z with the paper's cosine cost, the task's own base, no BC
-    (so none of BC's object term)."""
+    (so none of BC's object or equivariance terms)."""
     return ["encoder=identity", "ot_features=z", "ot_cost=cosine", "agent_features=z",
-            f"base={env.task.base_policy}", "bc_object_weight=0"]
+            f"base={env.task.base_policy}", "bc_object_weight=0", "bc_equivariance_weight=0"]
