@@ -48,7 +48,7 @@ def test_tiny_run_outputs(full_run):
     assert res["machine"]["cpu"] and res["machine"]["jax"]  # what the floats depend on beyond the config
     h = _history(out)
     assert len(h) == 3 and h[-1]["frames"] == [120, 120]
-    assert [r["updates"][0] for r in h] == [0, 20, 40]  # one update per 2 frames after the 40 seed frames
+    assert [r["updates"][0] for r in h] == [0, 40, 80]  # one update per frame after the 40 seed frames
 
 
 def _final_carries(outs, env, demos):
@@ -67,7 +67,7 @@ def _final_carries(outs, env, demos):
 
 
 def test_resume_after_updates_equals_uninterrupted(full_run, tmp_path, cache, monkeypatch, peg_env, peg_demos):
-    """Interrupted after round 1's checkpoint (20 updates done), then resumed: the last round
+    """Interrupted after round 1's checkpoint (40 updates done), then resumed: the last round
     runs from the checkpoint, and the final agent (actor, critic, target, optimiser states),
     replay and rng equal the uninterrupted run's bit for bit. A resume that re-initialised
     any of them, or started over, would fail."""
@@ -87,7 +87,7 @@ def test_resume_after_updates_equals_uninterrupted(full_run, tmp_path, cache, mo
     with pytest.raises(SystemExit) as e:
         main(TINY + ["--out", out, "--cache-dir", cache])
     assert e.value.code == 130 and saved == ["phase1", "latest", "latest"]
-    assert [r["updates"] for r in _history(out)] == [[0, 0], [20, 20]]  # updates had begun
+    assert [r["updates"] for r in _history(out)] == [[0, 0], [40, 40]]  # updates had begun
     saved.clear()
     res = main(TINY + ["--out", out, "--cache-dir", cache, "--resume"])
     assert saved == ["latest", "final"]  # one round run: continued, not started over
