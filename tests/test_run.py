@@ -330,7 +330,7 @@ def test_interleaved_schedule(tmp_path, cache):
     out = str(tmp_path / "inter")
     main(_interleaved_argv() + ["--out", out, "--cache-dir", cache, "--no-media"])
     h = _history(out)
-    assert len(h) == 4 and [r["updates"][0] for r in h] == [0, 0, 10, 20]
+    assert len(h) == 4 and [r["updates"][0] for r in h] == [0, 0, 20, 40]
     assert all(np.isfinite(r["critic_loss"][0]) for r in h[2:])
 
 
@@ -352,7 +352,7 @@ def test_state_observation_diagnostic(tmp_path, cache):
     with open(os.path.join(out, "config.json")) as f:
         assert json.load(f)["encoder"] == "identity"
     h = _history(out)
-    assert h[-1]["updates"][0] == 20 and all(np.isfinite(h[-1]["critic_loss"]))
+    assert h[-1]["updates"][0] == 40 and all(np.isfinite(h[-1]["critic_loss"]))
     assert not os.path.exists(os.path.join(out, "checkpoints", "phase1"))
     assert os.path.exists(os.path.join(out, "learning_curve.png"))
     assert not any(f.startswith("eval_rollouts") for f in os.listdir(out))
@@ -595,7 +595,7 @@ def test_the_baselines_run_end_to_end(tmp_path, cache, method):
     out = str(tmp_path / method)
     res = main(argv + ["--method", method, "--set", "rot_batch=8", "--no-media", "--out", out, "--cache-dir", cache])
     h = _history(out)
-    assert [r["updates"][0] for r in h] == [0, 20, 40] and all(np.isfinite(h[-1]["critic_loss"]))
+    assert [r["updates"][0] for r in h] == [0, 40, 80] and all(np.isfinite(h[-1]["critic_loss"]))
     assert len(res["success_per_seed"]) == 2 and 0 <= res["success_mean"] <= 1
     assert res["reward"] == ("discriminator" if method == "rdac" else "ot")
     with open(os.path.join(out, "config.json")) as f:
@@ -610,7 +610,7 @@ def test_fish_with_the_encoder_fine_tuned_runs_end_to_end(tmp_path, cache):
     res = main(TINY + ["--set", "finetune_encoder=true", "--set", "finetune_batch=8", "--no-media", "--out", out,
                        "--cache-dir", cache])
     h = _history(out)
-    assert [r["updates"][0] for r in h] == [0, 20, 40] and all(np.isfinite(h[-1]["critic_loss"]))
+    assert [r["updates"][0] for r in h] == [0, 40, 80] and all(np.isfinite(h[-1]["critic_loss"]))
     assert len(res["success_per_seed"]) == 2 and 0 <= res["success_mean"] <= 1
     with open(os.path.join(out, "config.json")) as f:
         assert json.load(f)["finetune_encoder"] is True
