@@ -94,7 +94,7 @@ def test_resume_after_updates_equals_uninterrupted(full_run, tmp_path, cache, mo
     assert _history(out) == _history(out_full)
     assert res["success_per_seed"] == res_full["success_per_seed"]
     full, resumed = _final_carries([out_full, out], peg_env, peg_demos)
-    assert int(full.updates[0]) == 40 and int(full.replay.size[0]) == 6
+    assert int(full.updates[0]) == 80 and int(full.replay.size[0]) == 6
     parts = [(f"agent.{k}", getattr(full.agent, k), getattr(resumed.agent, k)) for k in full.agent._fields]
     parts += [(k, getattr(full, k), getattr(resumed, k)) for k in full._fields if k != "agent"]
     for name, want, got in parts:
