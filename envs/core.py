@@ -87,6 +87,16 @@ class Task:
         return jnp.asarray(placement)
 
 
+class DeltaTargetTask(Task):
+    """A task whose action in [-1, 1]^A moves its position servos' targets by `step_size` per
+    unit (a scalar, or one per actuator), clipped to their ranges: a residual's offset
+    accumulates over the episode.  A subclass declares `step_size` among its fields."""
+
+    def action_to_ctrl(self, mjx_model, data, action):
+        lo, hi = mjx_model.actuator_ctrlrange[:, 0], mjx_model.actuator_ctrlrange[:, 1]
+        return jnp.clip(data.ctrl + self.step_size * action, lo, hi)
+
+
 def validate_placements(task: Task, placements, *, what: str = "placements") -> np.ndarray:
     """Check concrete placements against the task's shape and region; returns float32 [N, P]."""
     arr = np.asarray(placements, dtype=np.float64)

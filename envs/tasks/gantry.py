@@ -8,21 +8,17 @@ import jax
 import jax.numpy as jnp
 from mujoco import mjx
 
-from envs.core import Task
+from envs.core import DeltaTargetTask
 
 
 def tip_position(data: mjx.Data) -> jax.Array:
     return data.site_xpos[0]
 
 
-class GantryTask(Task):
-    """The gantry's placement and action hooks; a subclass declares `step_size` (metres per
-    unit action per step) among its fields."""
+class GantryTask(DeltaTargetTask):
+    """The gantry's placement hook (its actions are delta servo targets); a subclass declares
+    `step_size` (metres per unit action per step) among its fields."""
 
     def apply_placement(self, mj_model, mjx_model, data, placement):
         placed = jnp.concatenate([placement, jnp.zeros(1)])
         return data.replace(mocap_pos=data.mocap_pos.at[0].set(placed))
-
-    def action_to_ctrl(self, mjx_model, data, action):
-        lo, hi = mjx_model.actuator_ctrlrange[:, 0], mjx_model.actuator_ctrlrange[:, 1]
-        return jnp.clip(data.ctrl + self.step_size * action, lo, hi)

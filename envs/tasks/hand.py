@@ -20,7 +20,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from envs.core import Task
+from envs.core import DeltaTargetTask
 
 STEP_SIZE = 0.2  # radians per unit action per step
 PALM_HALF = np.array([0.045, 0.06, 0.01])  # the palm box's half-extents; its top face is z = 0
@@ -129,10 +129,7 @@ def tip_positions(data) -> jnp.ndarray:
     return data.site_xpos[:4]
 
 
-class HandTask(Task):
-    """The hand's action hook: delta joint targets; the hand's 16 joints come first in qpos.
-    A subclass declares `step_size` (radians per unit action per step) among its fields."""
-
-    def action_to_ctrl(self, mjx_model, data, action):
-        lo, hi = mjx_model.actuator_ctrlrange[:, 0], mjx_model.actuator_ctrlrange[:, 1]
-        return jnp.clip(data.ctrl + self.step_size * action, lo, hi)
+class HandTask(DeltaTargetTask):
+    """A hand task: delta joint targets (`DeltaTargetTask`); the hand's 16 joints come first
+    in qpos.  A subclass declares `step_size` (radians per unit action per step) among its
+    fields."""
