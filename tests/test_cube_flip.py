@@ -6,6 +6,7 @@ from types import SimpleNamespace
 
 import jax
 import jax.numpy as jnp
+import mujoco
 import numpy as np
 import pytest
 
@@ -37,6 +38,9 @@ def test_task_facts(cube_env):
     assert cube_env.demo_placements.shape == (1, 2) and cube_env.eval_placements.shape == (10, 2)
     assert cube_env.task.base_policy == "openloop" and cube_env.task.seed_frames == 200
     assert cube_env.guide_mask.sum() == 6 and cube_env.semi_guide_mask.sum() == 12
+    opt = cube_env.mj_model.opt  # one Cholesky factorisation at a time (the XML's comment)
+    assert opt.integrator == mujoco.mjtIntegrator.mjINT_EULER
+    assert opt.disableflags & mujoco.mjtDisableBit.mjDSBL_EULERDAMP
     gap = np.abs(cube_env.eval_placements[:, 1] - cube_env.demo_placements[0, 1]).min()
     assert gap >= 2 * cf.TOLERANCE - 1e-6  # twice the tolerance from the demo's, along the push
 
@@ -146,8 +150,8 @@ def test_a_push_that_stops_short_is_not_a_flip(cube_env):
 
 
 def test_random_bound_actions_stay_finite(cube_env):
-    """64 placements, two vmapped batches of 32 in turn: one batch of 64 of this scene's step
-    never returns from XLA:CPU here (docs/cube-flip.md)."""
+    """64 placements in one vmapped batch (the batch that hung XLA:CPU with the implicitfast
+    integrator, docs/cube-flip.md)."""
     n = 64
     placements = cube_env.sample_placements(jax.random.PRNGKey(3), n)
     keys = jax.random.split(jax.random.PRNGKey(4), n)
@@ -163,9 +167,8 @@ def test_random_bound_actions_stay_finite(cube_env):
 
         return jax.lax.scan(body, state, signs)[1]
 
-    halves = lambda x: x.reshape((2, n // 2) + x.shape[1:])
-    qpos, qvel = jax.jit(lambda p, k: jax.lax.map(lambda pk: jax.vmap(run)(*pk), (p, k)))(halves(placements), halves(keys))
-    assert qpos.shape[:2] == (2, n // 2)
+    qpos, qvel = jax.jit(jax.vmap(run))(placements, keys)
+    assert qpos.shape[0] == n
     assert bool(jnp.isfinite(qpos).all() & jnp.isfinite(qvel).all())
     lo, hi = env.mj_model.jnt_range[:hand.N_JOINTS, 0], env.mj_model.jnt_range[:hand.N_JOINTS, 1]
     assert bool(((qpos[..., :hand.N_JOINTS] >= lo - 0.05) & (qpos[..., :hand.N_JOINTS] <= hi + 0.05)).all())

@@ -71,10 +71,15 @@ def _pairs_xml() -> str:
     return "\n    ".join(pairs)
 
 
+# Euler with explicit damping: implicitfast's and the Newton solver's Cholesky factorisations
+# can run at once, and jaxlib 0.10.2's LAPACK kernel then waits on XLA:CPU's own thread pool
+# from inside it, which hangs a vmapped batch of 64 on two cores (docs/cube-flip.md).
 XML = f"""
 <mujoco model="cube_flip">
   <compiler angle="radian"/>
-  <option timestep="0.004" integrator="implicitfast"/>
+  <option timestep="0.004" integrator="Euler">
+    <flag eulerdamp="disable"/>
+  </option>
   <default>{hand.HAND_DEFAULTS}</default>
   <worldbody>
     <light name="sun" pos="0.2 -0.3 0.8" dir="-0.25 0.33 -1" directional="true" diffuse="0.6 0.6 0.6"/>
