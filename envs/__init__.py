@@ -20,6 +20,10 @@ def _import_mjx_quietly():
 
 _import_mjx_quietly()
 
+from envs import cpu_cholesky as _cpu_cholesky
+
+_cpu_cholesky.install()  # before any program is compiled: MJX's batched factorisations
+
 from envs.core import Env, State, Task, validate_placements
 from envs.tasks import REGISTRY as _TASKS
 

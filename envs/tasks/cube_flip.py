@@ -71,9 +71,8 @@ def _pairs_xml() -> str:
     return "\n    ".join(pairs)
 
 
-# Euler with explicit damping: implicitfast's and the Newton solver's Cholesky factorisations
-# can run at once, and jaxlib 0.10.2's LAPACK kernel then waits on XLA:CPU's own thread pool
-# from inside it, which hangs a vmapped batch of 64 on two cores (docs/cube-flip.md).
+# Euler with explicit damping: one Cholesky factorisation per step fewer than implicitfast
+# (the scene was calibrated on it after implicitfast's batches of 64 hung, docs/cube-flip.md).
 XML = f"""
 <mujoco model="cube_flip">
   <compiler angle="radian"/>
