@@ -94,8 +94,8 @@ def bench_render(quick: bool) -> dict:
     return res
 
 
-ENV_TASKS = ("peg_in_cup", "key_insertion", "bagel_flip")  # the scenes whose step cost is measured
-BENCH_ACTION = np.array([0.3, -0.2, -0.5, 0.1])  # the first action_size entries, every step
+ENV_TASKS = ("peg_in_cup", "key_insertion", "bagel_flip", "cube_flip", "bottle_cap")  # the scenes whose step cost is measured
+BENCH_ACTION = np.array([0.3, -0.2, -0.5, 0.1])  # repeated to the action size, every step
 
 
 def env_key(task: str) -> str:
@@ -115,7 +115,7 @@ def bench_env(quick: bool, task: str = "peg_in_cup") -> dict:
     m = env.mj_model
     if ren is not None:
         d = mujoco.MjData(m)
-        a = BENCH_ACTION[:env.action_size]
+        a = np.resize(BENCH_ACTION, env.action_size)
         lo, hi = m.actuator_ctrlrange[:, 0], m.actuator_ctrlrange[:, 1]
 
         def c_loop():
@@ -132,7 +132,7 @@ def bench_env(quick: bool, task: str = "peg_in_cup") -> dict:
     for b in batches:
         placements = env.sample_placements(jax.random.PRNGKey(0), b)
         states = jax.jit(jax.vmap(env.reset, in_axes=(None, 0)))(jax.random.PRNGKey(0), placements)
-        acts = jnp.tile(jnp.asarray(BENCH_ACTION[:env.action_size]), (b, 1))
+        acts = jnp.tile(jnp.asarray(np.resize(BENCH_ACTION, env.action_size)), (b, 1))
 
         @jax.jit
         def run(s):
@@ -581,7 +581,7 @@ def markdown(results: dict, notes: str = "") -> str:
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m experiments.benchmarks.bench", description=__doc__)
     p.add_argument("--quick", action="store_true", help="small sizes (for the test suite)")
-    p.add_argument("--only", default=None, help="comma list of: render,env,env_key_insertion,env_bagel_flip,ot,encoder,seeds,devices,round,rot (writes "
+    p.add_argument("--only", default=None, help="comma list of: render,env,env_key_insertion,env_bagel_flip,env_cube_flip,env_bottle_cap,ot,encoder,seeds,devices,round,rot (writes "
                    "benchmarks_partial.json and BENCHMARKS_partial.md; the full run's files stay)")
     p.add_argument("--out", default=None, help="directory for the JSON and markdown (default: repo root)")
     p.add_argument("--e2e", action="store_true", help="FISH end to end (5 seeds) instead of 1-5")
