@@ -190,3 +190,22 @@ def test_dense_reward_and_success_from_the_pose():
     assert not bool(task.success(None, data([0.0, -0.02, 0.05], tipped), None))  # in the air
     off = [0.0, hand.PALM_CENTRE_Y - hand.PALM_HALF[1] - 0.01, cf.HALF]
     assert not bool(task.success(None, data(off, tipped), None))  # off the palm
+
+
+def test_tip_actions_move_the_fingertips_in_their_plane(cube_env):
+    """With `tip_actions`, a finger's flex-1 and flex-2 entries move its tip's target by
+    `tip_step` per unit in (y, z); the abduction, distal flexion and thumb stay joint deltas;
+    `joints_to_action` inverts it for a reachable goal."""
+    task = cf.CubeFlip(tip_actions=True)
+    m = cube_env.mjx_model
+    ctrl = jnp.asarray(np.tile([0.05, 0.6, 0.5, cf.FLEX3], 4), jnp.float32)
+    data = SimpleNamespace(ctrl=ctrl)
+    action = jnp.asarray(np.tile([0.5, 0.3, -0.4, 0.2], 4), jnp.float32)
+    new = task.action_to_ctrl(m, data, action).reshape(4, 4)
+    old = ctrl.reshape(4, 4)
+    moved = hand.finger_fk(new[:3, 1:]) - hand.finger_fk(old[:3, 1:])
+    np.testing.assert_allclose(np.asarray(moved), np.tile([0.3, -0.4], (3, 1)) * task.tip_step, atol=2e-5)
+    np.testing.assert_allclose(np.asarray(new[:, 0]), np.asarray(old[:, 0]) + 0.5 * task.step_size, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(new[3]), np.asarray(old[3]) + np.array([0.5, 0.3, -0.4, 0.2]) * task.step_size, atol=1e-6)
+    back = task.joints_to_action(m, data, new.reshape(-1))
+    np.testing.assert_allclose(np.asarray(back), np.asarray(action), atol=1e-3)

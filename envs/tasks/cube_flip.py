@@ -161,6 +161,8 @@ class CubeFlip(HandTask):
     base_policy: str = "openloop"
     seed_frames: int = 200  # the paper's on the hand
     step_size: float = hand.STEP_SIZE
+    tip_actions: bool = False  # True: the fingers' tips in (y, z), `tip_step` metres a unit (hand.HandTask)
+    tip_step: float = 0.02
 
     def apply_placement(self, mj_model, mjx_model, data, placement):
         return data.replace(qpos=data.qpos.at[_CUBE_QPOS:_CUBE_QPOS + 2].set(placement))
@@ -173,9 +175,7 @@ class CubeFlip(HandTask):
 
     def expert_action(self, mjx_model, data, placement, t):
         """Steer the servo targets onto `joint_targets` for this step."""
-        goal = joint_targets(placement, t.astype(jnp.float32))
-        lo, hi = mjx_model.actuator_ctrlrange[:, 0], mjx_model.actuator_ctrlrange[:, 1]
-        return jnp.clip((jnp.clip(goal, lo, hi) - data.ctrl) / self.step_size, -1.0, 1.0)
+        return self.joints_to_action(mjx_model, data, joint_targets(placement, t.astype(jnp.float32)))
 
     def dense_reward(self, mjx_model, data, placement):
         """How far the up axis is from -y, (1 + up_y) / 2 in [0, 1], plus the centre's

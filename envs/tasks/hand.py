@@ -17,6 +17,7 @@ Joint order: index, middle, ring, thumb; per finger (abduction or yaw, flex 1, 2
 """
 from __future__ import annotations
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -132,4 +133,32 @@ def tip_positions(data) -> jnp.ndarray:
 class HandTask(DeltaTargetTask):
     """A hand task: delta joint targets (`DeltaTargetTask`); the hand's 16 joints come first
     in qpos.  A subclass declares `step_size` (radians per unit action per step) among its
-    fields."""
+    fields, and `tip_step` (metres per unit per step) when `tip_actions`.
+
+    With `tip_actions`, each finger's flex-1 and flex-2 entries move its fingertip's target
+    in the finger's plane (y, z) by `tip_step` per unit instead, turned into the two
+    flexions by `finger_ik` with the finger's distal target held; its abduction, distal
+    flexion and the thumb stay delta joint targets.  A placement's shift is then a shift of
+    the tip's path, not a time-varying joint offset."""
+    tip_actions = False
+    tip_step = 0.01
+
+    def action_to_ctrl(self, mjx_model, data, action):
+        if not self.tip_actions:
+            return super().action_to_ctrl(mjx_model, data, action)
+        lo, hi = mjx_model.actuator_ctrlrange[:, 0], mjx_model.actuator_ctrlrange[:, 1]
+        joint = jnp.clip(data.ctrl + self.step_size * action, lo, hi).reshape(4, 4)
+        fingers = data.ctrl.reshape(4, 4)[:3]
+        tips = finger_fk(fingers[:, 1:]) + self.tip_step * action.reshape(4, 4)[:3, 1:3]
+        flex12 = jax.vmap(finger_ik)(tips, joint[:3, 3])[:, :2]
+        return jnp.clip(joint.at[:3, 1:3].set(flex12).reshape(-1), lo, hi)
+
+    def joints_to_action(self, mjx_model, data, goal):
+        """The action in [-1, 1]^16 that steers the servo targets onto joint targets `goal`."""
+        lo, hi = mjx_model.actuator_ctrlrange[:, 0], mjx_model.actuator_ctrlrange[:, 1]
+        goal = jnp.clip(goal, lo, hi)
+        action = (goal - data.ctrl) / self.step_size
+        if self.tip_actions:
+            tip_move = finger_fk(goal.reshape(4, 4)[:3, 1:]) - finger_fk(data.ctrl.reshape(4, 4)[:3, 1:])
+            action = action.reshape(4, 4).at[:3, 1:3].set(tip_move / self.tip_step).reshape(-1)
+        return jnp.clip(action, -1.0, 1.0)
