@@ -94,7 +94,7 @@ def bench_render(quick: bool) -> dict:
     return res
 
 
-ENV_TASKS = ("peg_in_cup", "key_insertion", "bagel_flip", "cube_flip", "bottle_cap")  # the scenes whose step cost is measured
+ENV_TASKS = ("peg_in_cup", "key_insertion", "bagel_flip", "cube_flip", "bottle_cap", "bill_pick")  # the scenes whose step cost is measured
 BENCH_ACTION = np.array([0.3, -0.2, -0.5, 0.1])  # repeated to the action size, every step
 
 
@@ -581,7 +581,7 @@ def markdown(results: dict, notes: str = "") -> str:
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m experiments.benchmarks.bench", description=__doc__)
     p.add_argument("--quick", action="store_true", help="small sizes (for the test suite)")
-    p.add_argument("--only", default=None, help="comma list of: render,env,env_key_insertion,env_bagel_flip,env_cube_flip,env_bottle_cap,ot,encoder,seeds,devices,round,rot (writes "
+    p.add_argument("--only", default=None, help="comma list of: render,env,env_key_insertion,env_bagel_flip,env_cube_flip,env_bottle_cap,env_bill_pick,ot,encoder,seeds,devices,round,rot (writes "
                    "benchmarks_partial.json and BENCHMARKS_partial.md; the full run's files stay)")
     p.add_argument("--out", default=None, help="directory for the JSON and markdown (default: repo root)")
     p.add_argument("--e2e", action="store_true", help="FISH end to end (5 seeds) instead of 1-5")
