@@ -6,10 +6,11 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.abspath(os.path.join(
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "1")
 sys.path.insert(0, os.path.join(os.path.dirname(__file__), ".."))
 # The runs a test starts cache their demos and BC encoders apart from the user's ./cache
-# (one folder per xdist worker): made at the optimisation level below they differ from a
-# run's in the last bits, and `experiments.tables` would read finished cells as stale.
-os.environ.setdefault("FISH_JAX_CACHE", os.path.abspath(os.path.join(
-    os.path.dirname(__file__), "..", ".pytest_cache", "fish_jax", os.environ.get("PYTEST_XDIST_WORKER", "main"))))
+# (the xdist workers inherit this and share it): made at the optimisation level below they
+# differ from a run's in the last bits, and `experiments.tables` would read finished cells
+# as stale.
+os.environ.setdefault("FISH_JAX_CACHE", os.path.abspath(os.path.join(os.path.dirname(__file__), "..",
+                                                                     ".pytest_cache", "fish_jax")))
 # One host device: the runs a test starts in this process use one device whatever the
 # machine's cores (tests/test_sharding.py runs more in subprocesses).
 if "--xla_force_host_platform_device_count" not in os.environ.get("XLA_FLAGS", ""):
