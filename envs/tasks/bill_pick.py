@@ -84,23 +84,13 @@ def _pairs_xml() -> str:
     return "\n    ".join(pairs)
 
 
-_HELD = 'damping="1000" armature="10" frictionloss="100"'
-
-XML = f"""
-<mujoco model="bill_pick">
-  <compiler angle="radian"/>
-  <option timestep="0.004" integrator="Euler">
-    <flag eulerdamp="disable"/>
-  </option>
-  <default>{hand.HAND_DEFAULTS}</default>
-  <worldbody>
-    <light name="sun" pos="0.2 -0.3 0.8" dir="-0.25 0.33 -1" directional="true" diffuse="0.6 0.6 0.6"/>
-    <geom name="floor" type="plane" size="0.5 0.5 0.02" pos="0 0 -0.1" rgba="0.55 0.45 0.35 1"/>
-    <camera name="front" pos="0.02 -0.15 0.17" xyaxes="1 0 0 0 0.75 0.66" fovy="45"/>
-    {hand.hand_xml()}
+XML = hand.scene_xml(
+    "bill_pick",
+    camera='<camera name="front" pos="0.02 -0.15 0.17" xyaxes="1 0 0 0 0.75 0.66" fovy="45"/>',
+    bodies=f"""
     <body name="stand">
-      <joint name="stand_x" type="slide" axis="1 0 0" range="-0.05 0.05" {_HELD}/>
-      <joint name="stand_y" type="slide" axis="0 1 0" range="-0.05 0.05" {_HELD}/>
+      <joint name="stand_x" type="slide" axis="1 0 0" range="-0.05 0.05" {hand.HELD_SLIDE}/>
+      <joint name="stand_y" type="slide" axis="0 1 0" range="-0.05 0.05" {hand.HELD_SLIDE}/>
       <geom name="stand" type="box" size="{STAND_HALF[0]} {STAND_HALF[1]} {STAND_TOP / 2}"
             pos="0 {STAND_HALF[1]} {STAND_TOP / 2}" rgba="0.25 0.35 0.75 1" mass="0.1"/>
     </body>
@@ -108,16 +98,8 @@ XML = f"""
       <freejoint name="bill"/>
       <geom name="bill" type="box" size="{BILL_HALF[0]} {BILL_HALF[1]} {BILL_HALF[2]}" rgba="0.35 0.75 0.3 1"
             mass="{BILL_MASS}"/>
-    </body>
-  </worldbody>
-  <contact>
-    {_pairs_xml()}
-  </contact>
-  <actuator>
-    {hand.actuators_xml()}
-  </actuator>
-</mujoco>
-"""
+    </body>""",
+    pairs=_pairs_xml())
 
 
 def stand_edge(placement):

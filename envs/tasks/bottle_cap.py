@@ -83,29 +83,17 @@ def _pairs_xml() -> str:
     return "\n    ".join(pairs)
 
 
-# The bottle stands on two slides that set its placement (MJX moves a mocap body but not
-# the bodies on it) and hold it: their dry friction (20 N) is far above a stroke's push.
-_HELD = 'damping="1000" armature="10" frictionloss="100"'
-
-# Euler with explicit damping, as cube flip's scene (one Cholesky factorisation per step fewer
-# than implicitfast); the hinge's damping is explicit too (0.004 s x 0.01 / 0.0005 = 0.08).
+# The hinge's damping is explicit under the hand scenes' Euler integrator
+# (0.004 s x 0.01 / 0.0005 = 0.08).
 # The shell's contact is a capsule (cheap against the finger's capsules; MJX's cylinder pairs
 # are SDF), hidden in group 3 behind the visible cylinder.
-XML = f"""
-<mujoco model="bottle_cap">
-  <compiler angle="radian"/>
-  <option timestep="0.004" integrator="Euler">
-    <flag eulerdamp="disable"/>
-  </option>
-  <default>{hand.HAND_DEFAULTS}</default>
-  <worldbody>
-    <light name="sun" pos="0.2 -0.3 0.8" dir="-0.25 0.33 -1" directional="true" diffuse="0.6 0.6 0.6"/>
-    <geom name="floor" type="plane" size="0.5 0.5 0.02" pos="0 0 -0.1" rgba="0.55 0.45 0.35 1"/>
-    <camera name="front" pos="0.02 -0.11 0.17" xyaxes="1 0 0 0 0.786 0.618" fovy="45"/>
-    {hand.hand_xml()}
+XML = hand.scene_xml(
+    "bottle_cap",
+    camera='<camera name="front" pos="0.02 -0.11 0.17" xyaxes="1 0 0 0 0.786 0.618" fovy="45"/>',
+    bodies=f"""
     <body name="bottle">
-      <joint name="bottle_x" type="slide" axis="1 0 0" range="{REGION_LOW[0] - 0.005} {REGION_HIGH[0] + 0.005}" {_HELD}/>
-      <joint name="bottle_y" type="slide" axis="0 1 0" range="{REGION_LOW[1] - 0.005} {REGION_HIGH[1] + 0.005}" {_HELD}/>
+      <joint name="bottle_x" type="slide" axis="1 0 0" range="{REGION_LOW[0] - 0.005} {REGION_HIGH[0] + 0.005}" {hand.HELD_SLIDE}/>
+      <joint name="bottle_y" type="slide" axis="0 1 0" range="{REGION_LOW[1] - 0.005} {REGION_HIGH[1] + 0.005}" {hand.HELD_SLIDE}/>
       <geom name="bottle" type="cylinder" size="0.016 0.007" pos="0 0 0.007" rgba="0.2 0.55 0.3 1" mass="0.05"/>
       <geom name="neck" type="cylinder" size="0.009 0.004" pos="0 0 0.018" rgba="0.2 0.55 0.3 1" mass="0"/>
       <body name="cap" pos="0 0 {CAP_Z}">
@@ -116,16 +104,8 @@ XML = f"""
         <geom name="mark" type="box" size="0.006 0.0025 0.0005" pos="0.004 0 {CAP_HALF}" rgba="0.95 0.8 0.1 1"
               mass="0"/>
       </body>
-    </body>
-  </worldbody>
-  <contact>
-    {_pairs_xml()}
-  </contact>
-  <actuator>
-    {hand.actuators_xml()}
-  </actuator>
-</mujoco>
-"""
+    </body>""",
+    pairs=_pairs_xml())
 
 DEMO_PLACEMENTS = np.array([[0.02, -0.005]])
 # Placements 9 mm from every evaluation placement lie in a band around the demo's x, where

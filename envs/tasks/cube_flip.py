@@ -71,34 +71,16 @@ def _pairs_xml() -> str:
     return "\n    ".join(pairs)
 
 
-# Euler with explicit damping: one Cholesky factorisation per step fewer than implicitfast
-# (the scene was calibrated on it after implicitfast's batches of 64 hung, docs/cube-flip.md).
-XML = f"""
-<mujoco model="cube_flip">
-  <compiler angle="radian"/>
-  <option timestep="0.004" integrator="Euler">
-    <flag eulerdamp="disable"/>
-  </option>
-  <default>{hand.HAND_DEFAULTS}</default>
-  <worldbody>
-    <light name="sun" pos="0.2 -0.3 0.8" dir="-0.25 0.33 -1" directional="true" diffuse="0.6 0.6 0.6"/>
-    <geom name="floor" type="plane" size="0.5 0.5 0.02" pos="0 0 -0.1" rgba="0.55 0.45 0.35 1"/>
-    <camera name="front" pos="0 -0.17 0.2" xyaxes="1 0 0 0 0.8 0.6" fovy="40"/>
-    {hand.hand_xml()}
+XML = hand.scene_xml(
+    "cube_flip",
+    camera='<camera name="front" pos="0 -0.17 0.2" xyaxes="1 0 0 0 0.8 0.6" fovy="40"/>',
+    bodies=f"""
     <body name="cube" pos="0 0 {REST_HEIGHT}">
       <freejoint name="cube"/>
       <geom name="cube" type="box" size="{HALF} {HALF} {HALF}" rgba="0.3 0.3 0.3 1" mass="0.03"/>
       {_faces_xml()}
-    </body>
-  </worldbody>
-  <contact>
-    {_pairs_xml()}
-  </contact>
-  <actuator>
-    {hand.actuators_xml()}
-  </actuator>
-</mujoco>
-"""
+    </body>""",
+    pairs=_pairs_xml())
 
 DEMO_PLACEMENTS = np.array([[0.0, 0.0075]])
 # Placements 2 cm from every evaluation placement lie in a band around the demo's y, where

@@ -102,6 +102,41 @@ HAND_DEFAULTS = """
 """
 
 
+# Slide joints that hold a placed body (bottle, stand) where reset puts it: MJX moves a mocap
+# body but not the bodies on it (docs/bottle-cap.md); their dry friction is far above a
+# finger's push.
+HELD_SLIDE = 'damping="1000" armature="10" frictionloss="100"'
+
+
+def scene_xml(model: str, *, camera: str, bodies: str, pairs: str) -> str:
+    """A hand scene's MJCF: the hand on a floor under one light, the task's `camera` element,
+    `bodies` and contact `pairs`, and the 16 servos.  Euler with explicit damping: one
+    Cholesky factorisation per step fewer than implicitfast (the scenes were calibrated on
+    it after implicitfast's batches of 64 hung XLA:CPU, docs/cube-flip.md)."""
+    return f"""
+<mujoco model="{model}">
+  <compiler angle="radian"/>
+  <option timestep="0.004" integrator="Euler">
+    <flag eulerdamp="disable"/>
+  </option>
+  <default>{HAND_DEFAULTS}</default>
+  <worldbody>
+    <light name="sun" pos="0.2 -0.3 0.8" dir="-0.25 0.33 -1" directional="true" diffuse="0.6 0.6 0.6"/>
+    <geom name="floor" type="plane" size="0.5 0.5 0.02" pos="0 0 -0.1" rgba="0.55 0.45 0.35 1"/>
+    {camera}
+    {hand_xml()}
+    {bodies}
+  </worldbody>
+  <contact>
+    {pairs}
+  </contact>
+  <actuator>
+    {actuators_xml()}
+  </actuator>
+</mujoco>
+"""
+
+
 def finger_fk(flex) -> jnp.ndarray:
     """A finger's tip (y, z) for its three flexion angles [..., 3], at zero abduction."""
     phi = jnp.cumsum(jnp.asarray(flex), axis=-1)
