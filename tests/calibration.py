@@ -1,5 +1,6 @@
-"""Calibration helpers shared by the arm tasks' tests: the replayed demo with an oracle
-offset, MuJoCo C's replay of MJX actions, and the renderer against MuJoCo's own."""
+"""Calibration helpers shared by the tasks' tests: the replayed demo with an oracle offset,
+MuJoCo C's replay of MJX actions, the renderer against MuJoCo's own, and the hand scenes'
+random actions at the bounds."""
 import os
 
 import jax
@@ -9,7 +10,9 @@ import numpy as np
 import pytest
 from mujoco import mjx
 
+import envs
 from envs import render as R
+from envs.tasks import hand
 
 OFFSET_SCALE = 0.2  # the residual's reach used by FISH (the authors' offset scale)
 
@@ -111,3 +114,29 @@ def renderer_agreement(mj_model, qpos_list, camera, mocap_list=None, size=84):
         assert len(np.unique(ref)) > 2  # the view is not empty
     ren.close()
     return np.array(scores)
+
+
+def assert_random_bound_actions_stay_finite(task_name, n=64):
+    """A hand task's `n` sampled placements in one vmapped batch (the batch that hung XLA:CPU
+    with the implicitfast integrator, docs/cube-flip.md), each a full episode of random
+    actions at the bounds: every state finite, the hand's joints within 0.05 rad of their
+    ranges."""
+    env = envs.make(task_name, render=False)
+    placements = env.sample_placements(jax.random.PRNGKey(3), n)
+    keys = jax.random.split(jax.random.PRNGKey(4), n)
+
+    def run(p, key):
+        signs = jnp.sign(jax.random.normal(key, (env.episode_length, env.action_size)))
+        state = env.reset(key, p)
+
+        def body(s, a):
+            s = env.step(s, a)
+            return s, (s.data.qpos, s.data.qvel)
+
+        return jax.lax.scan(body, state, signs)[1]
+
+    qpos, qvel = jax.jit(jax.vmap(run))(placements, keys)
+    assert qpos.shape[0] == n
+    assert bool(jnp.isfinite(qpos).all() & jnp.isfinite(qvel).all())
+    lo, hi = env.mj_model.jnt_range[:hand.N_JOINTS, 0], env.mj_model.jnt_range[:hand.N_JOINTS, 1]
+    assert bool(((qpos[..., :hand.N_JOINTS] >= lo - 0.05) & (qpos[..., :hand.N_JOINTS] <= hi + 0.05)).all())

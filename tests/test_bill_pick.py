@@ -14,7 +14,8 @@ import envs
 from envs.demos import collect_demos
 from envs.tasks import bill_pick as bp
 from envs.tasks import hand
-from tests.calibration import c_replay, expert_rollouts, renderer_agreement, replay_policy
+from tests.calibration import (assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
+                               renderer_agreement, replay_policy)
 
 
 @pytest.fixture(scope="module")
@@ -155,29 +156,8 @@ def test_a_pinch_without_the_fingers_on_top_is_not_a_pick(bill_env):
     assert heights.max() > 0.01 and heights.min() < bp.LIFTED  # up at one edge, not clear
 
 
-def test_random_bound_actions_stay_finite(bill_env):
-    """64 placements in one vmapped batch (the batch that hung XLA:CPU with the implicitfast
-    integrator, docs/cube-flip.md)."""
-    n = 64
-    placements = bill_env.sample_placements(jax.random.PRNGKey(3), n)
-    keys = jax.random.split(jax.random.PRNGKey(4), n)
-    env = envs.make("bill_pick", render=False)
-
-    def run(p, key):
-        signs = jnp.sign(jax.random.normal(key, (env.episode_length, env.action_size)))
-        state = env.reset(key, p)
-
-        def body(s, a):
-            s = env.step(s, a)
-            return s, (s.data.qpos, s.data.qvel)
-
-        return jax.lax.scan(body, state, signs)[1]
-
-    qpos, qvel = jax.jit(jax.vmap(run))(placements, keys)
-    assert qpos.shape[0] == n
-    assert bool(jnp.isfinite(qpos).all() & jnp.isfinite(qvel).all())
-    lo, hi = env.mj_model.jnt_range[:hand.N_JOINTS, 0], env.mj_model.jnt_range[:hand.N_JOINTS, 1]
-    assert bool(((qpos[..., :hand.N_JOINTS] >= lo - 0.05) & (qpos[..., :hand.N_JOINTS] <= hi + 0.05)).all())
+def test_random_bound_actions_stay_finite():
+    assert_random_bound_actions_stay_finite("bill_pick")
 
 
 def test_dense_reward_and_success_from_the_pose():
