@@ -107,20 +107,13 @@ def stand_edge(placement):
     return jnp.asarray(placement) - jnp.array([0.0, BILL_HALF[1] + BILL_IN])
 
 
-def _two_link(v, l1, l2):
-    """The first angle and the elbow (positive: curled up) that put a two-link chain's end at v."""
-    dist = jnp.clip(jnp.linalg.norm(v), jnp.abs(l1 - l2) + 1e-4, l1 + l2 - 1e-4)
-    elbow = jnp.arccos(jnp.clip((dist ** 2 - l1 ** 2 - l2 ** 2) / (2 * l1 * l2), -1.0, 1.0))
-    return jnp.arctan2(v[1], v[0]) - jnp.arctan2(l2 * jnp.sin(elbow), l1 + l2 * jnp.cos(elbow)), elbow
-
-
 def pad_ik(tip_yz, tilt=0.0):
     """A finger's three flexions that put its tip at (y, z) with the distal link along -y,
     flat or tilted tip-down by `tilt`."""
     l1, l2, l3 = hand.FINGER_LINKS
     phi = jnp.pi + tilt
     wrist = jnp.asarray(tip_yz) - l3 * jnp.array([jnp.cos(phi), jnp.sin(phi)])
-    first, elbow = _two_link(wrist - jnp.array([hand.FINGER_ROOT_Y, -hand.LINK_RADIUS]), l1, l2)
+    first, elbow = hand.two_link_ik(wrist - jnp.array([hand.FINGER_ROOT_Y, -hand.LINK_RADIUS]), l1, l2)
     flex = jnp.stack([first, elbow, phi - first - elbow])
     return jnp.clip(flex, hand.FINGER_RANGE[1:, 0], hand.FINGER_RANGE[1:, 1])
 
@@ -132,7 +125,7 @@ def thumb_ik(yaw, rho, z, flex3):
     l1, l2, l3 = hand.THUMB_LINKS
     ox, oy = l2 + l3 * jnp.cos(flex3), l3 * jnp.sin(flex3)
     l23, bend = jnp.hypot(ox, oy), jnp.arctan2(oy, ox)
-    first, elbow = _two_link(jnp.stack([-rho, z + hand.LINK_RADIUS]), l1, l23)  # outward along the thumb, up
+    first, elbow = hand.two_link_ik(jnp.stack([-rho, z + hand.LINK_RADIUS]), l1, l23)  # outward along the thumb, up
     j = jnp.stack([yaw, first, elbow - bend, jnp.asarray(flex3, jnp.float32)])
     return jnp.clip(j, hand.THUMB_RANGE[:, 0], hand.THUMB_RANGE[:, 1])
 

@@ -145,6 +145,14 @@ def finger_fk(flex) -> jnp.ndarray:
                       -LINK_RADIUS + jnp.sum(lengths * jnp.sin(phi), -1)], -1)
 
 
+def two_link_ik(v, l1, l2):
+    """The first angle and the elbow (positive: curled up) that put a two-link chain's end
+    at v (2-D, from its root); a point out of reach is moved to the reach's edge."""
+    dist = jnp.clip(jnp.linalg.norm(v), jnp.abs(l1 - l2) + 1e-4, l1 + l2 - 1e-4)
+    elbow = jnp.arccos(jnp.clip((dist ** 2 - l1 ** 2 - l2 ** 2) / (2 * l1 * l2), -1.0, 1.0))
+    return jnp.arctan2(v[1], v[0]) - jnp.arctan2(l2 * jnp.sin(elbow), l1 + l2 * jnp.cos(elbow)), elbow
+
+
 def finger_ik(tip_yz, flex3) -> jnp.ndarray:
     """The three flexion angles that put a finger's tip at (y, z) with the last joint held
     at `flex3` (the middle and distal links then act as one rigid link), curled up and
@@ -152,10 +160,7 @@ def finger_ik(tip_yz, flex3) -> jnp.ndarray:
     l1, l2, l3 = FINGER_LINKS
     ox, oy = l2 + l3 * jnp.cos(flex3), l3 * jnp.sin(flex3)
     l23, bend = jnp.hypot(ox, oy), jnp.arctan2(oy, ox)
-    v = jnp.asarray(tip_yz) - jnp.array([FINGER_ROOT_Y, -LINK_RADIUS])
-    dist = jnp.clip(jnp.linalg.norm(v), jnp.abs(l1 - l23) + 1e-4, l1 + l23 - 1e-4)
-    elbow = jnp.arccos(jnp.clip((dist ** 2 - l1 ** 2 - l23 ** 2) / (2 * l1 * l23), -1.0, 1.0))
-    first = jnp.arctan2(v[1], v[0]) - jnp.arctan2(l23 * jnp.sin(elbow), l1 + l23 * jnp.cos(elbow))
+    first, elbow = two_link_ik(jnp.asarray(tip_yz) - jnp.array([FINGER_ROOT_Y, -LINK_RADIUS]), l1, l23)
     flex = jnp.stack([first, elbow - bend, jnp.asarray(flex3, jnp.float32)])
     return jnp.clip(flex, FINGER_RANGE[1:, 0], FINGER_RANGE[1:, 1])
 
