@@ -1,6 +1,6 @@
 """Calibration helpers shared by the tasks' tests: the replayed demo with an oracle offset,
-MuJoCo C's replay of MJX actions, the renderer against MuJoCo's own, and the hand scenes'
-random actions at the bounds."""
+MuJoCo C's replay of MJX actions, the renderer against MuJoCo's own, and random actions
+at the bounds."""
 import os
 
 import jax
@@ -116,11 +116,11 @@ def renderer_agreement(mj_model, qpos_list, camera, mocap_list=None, size=84):
     return np.array(scores)
 
 
-def assert_random_bound_actions_stay_finite(task_name, n=64):
-    """A hand task's `n` sampled placements in one vmapped batch (the batch that hung XLA:CPU
+def assert_random_bound_actions_stay_finite(task_name, n=64, n_joints=hand.N_JOINTS, slack=0.05):
+    """A task's `n` sampled placements in one vmapped batch (the batch that hung XLA:CPU
     with the implicitfast integrator, docs/cube-flip.md), each a full episode of random
-    actions at the bounds: every state finite, the hand's joints within 0.05 rad of their
-    ranges."""
+    actions at the bounds: every state finite, the robot's first `n_joints` joints (the
+    hand's 16 by default) within `slack` (rad or m) of their ranges."""
     env = envs.make(task_name, render=False)
     placements = env.sample_placements(jax.random.PRNGKey(3), n)
     keys = jax.random.split(jax.random.PRNGKey(4), n)
@@ -138,5 +138,5 @@ def assert_random_bound_actions_stay_finite(task_name, n=64):
     qpos, qvel = jax.jit(jax.vmap(run))(placements, keys)
     assert qpos.shape[0] == n
     assert bool(jnp.isfinite(qpos).all() & jnp.isfinite(qvel).all())
-    lo, hi = env.mj_model.jnt_range[:hand.N_JOINTS, 0], env.mj_model.jnt_range[:hand.N_JOINTS, 1]
-    assert bool(((qpos[..., :hand.N_JOINTS] >= lo - 0.05) & (qpos[..., :hand.N_JOINTS] <= hi + 0.05)).all())
+    lo, hi = env.mj_model.jnt_range[:n_joints, 0], env.mj_model.jnt_range[:n_joints, 1]
+    assert bool(((qpos[..., :n_joints] >= lo - slack) & (qpos[..., :n_joints] <= hi + slack)).all())
