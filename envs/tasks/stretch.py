@@ -102,7 +102,7 @@ def scene_xml(name: str, world: str, *, pairs: str = "", gripper: bool = False) 
           <body name="gripper" pos="0 {ARM_LENGTH + 0.015} -0.03">
             <geom name="wrist" type="box" size="0.012 0.012 0.018" pos="0 -0.012 0.018" rgba="0.25 0.25 0.27 1" mass="0.05"/>
             <geom name="palm" type="box" size="0.03 0.012 0.012" pos="0 -0.004 0" rgba="0.8 0.45 0.1 1" mass="0.1"/>
-            <camera name="gripper_cam" pos="0 -0.02 0.09" xyaxes="1 0 0 0 0.574 0.819" fovy="65"/>
+            <camera name="gripper_cam" pos="0 -0.05 0.1" xyaxes="1 0 0 0 0.574 0.819" fovy="80"/>
             <site name="tip" pos="0 {FINGER_LENGTH} 0" group="4"/>
             {fingers}
           </body>
