@@ -55,6 +55,19 @@ def replay_policy(env, demos, wanted=None):
     return jax.jit(jax.vmap(run, in_axes=(0, None)))
 
 
+def start_pose_replays(env, n_sampled=40):
+    """The Stretch tasks' replayed demo without and with the oracle offset, on the eval start
+    poses then `n_sampled` sampled ones (key 11): success arrays (open_loop, oracle).  The
+    servo targets start at the start pose, so the oracle steers their offset from the
+    demo's onto the demo's own start pose: the commanded path is the demo's."""
+    from envs.demos import collect_demos
+    axes = np.asarray(env.task.placement_axes)
+    wanted = lambda p, q, t: jnp.zeros(env.action_size).at[axes].set(q)
+    replay = replay_policy(env, collect_demos(env), wanted)
+    both = jnp.concatenate([jnp.asarray(env.eval_placements), env.sample_placements(jax.random.PRNGKey(11), n_sampled)])
+    return np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
+
+
 def c_replay(env, placement, actions, set_placement=None):
     """MuJoCo C's replay of `actions` at `placement` (by default a mocap xy placement;
     `set_placement(data, placement)` for another kind): the tip site's and the joints'

@@ -1,6 +1,6 @@
 """`python -m experiments.benchmarks.bench --quick` runs every benchmark at a small size, so the harness cannot
 rot: the default suite runs the sections that compile little (the env section on peg-in-cup alone: the other
-scenes' sections run the same code), `make test-all` the other scenes' env sections and the seeds, devices and
+scenes' sections run the same code), `make test-all` the other scenes' env and renderer sections and the seeds, devices and
 ROT sections (their programs cost minutes to compile cold; docs/test-suite.md)."""
 import json
 
@@ -26,8 +26,8 @@ def test_bench_quick(tmp_path):
 
 @pytest.mark.slow
 def test_bench_quick_other_scenes_seeds_devices_and_rot(tmp_path):
-    from experiments.benchmarks.bench import ENV_TASKS, env_key, main
-    scenes = [env_key(t) for t in ENV_TASKS[1:]]
+    from experiments.benchmarks.bench import ENV_TASKS, RENDER_TASKS, env_key, main, render_key
+    scenes = [env_key(t) for t in ENV_TASKS[1:]] + [render_key(t) for t in RENDER_TASKS[1:]]
     main(["--quick", "--out", str(tmp_path), "--only", ",".join(scenes + ["seeds", "devices", "rot"])])
     data = json.loads((tmp_path / "benchmarks_quick.json").read_text())
     assert all(s in data for s in scenes)

@@ -130,7 +130,7 @@ def test_render_false_keeps_physics_and_blanks_pixels(peg_env):
 
 def test_api_surface(peg_env):
     assert envs.TASKS == ("peg_in_cup", "peg_in_cup_one_demo", "key_insertion", "bagel_flip", "cube_flip", "bottle_cap",
-                          "bill_pick")
+                          "bill_pick", "light_switch", "drawer_open", "door_open")
     e = peg_env
     assert e.action_size == 3 and e.episode_length == 20
     assert e.demo_placements.shape == (3, 2) and e.eval_placements.shape == (10, 2)

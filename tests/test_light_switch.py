@@ -14,7 +14,7 @@ from envs.demos import collect_demos
 from envs.tasks import light_switch as ls
 from envs.tasks import stretch
 from tests.calibration import (assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
-                               renderer_agreement, replay_policy)
+                               renderer_agreement, start_pose_replays)
 
 
 @pytest.fixture(scope="module")
@@ -60,16 +60,7 @@ def test_expert_succeeds_everywhere(switch_env, expert_runs):
 
 
 def test_open_loop_misses_and_the_oracle_offset_fixes_it(switch_env):
-    env = switch_env
-    demos = collect_demos(env)
-    axes = np.asarray(env.task.placement_axes)
-    # the servo targets start at the start pose: the oracle steers their offset from the
-    # demo's onto the demo's own start pose, so the commanded path is the demo's
-    wanted = lambda p, q, t: jnp.zeros(env.action_size).at[axes].set(q)
-    replay = replay_policy(env, demos, wanted)
-    sampled = env.sample_placements(jax.random.PRNGKey(11), 40)
-    both = jnp.concatenate([jnp.asarray(env.eval_placements), sampled])
-    open_loop, oracle = np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
+    open_loop, oracle = start_pose_replays(switch_env)
     # over the whole region the replay presses the upper half where the lift is within its
     # tolerance of the demo's, about a third of it (the paper's switch: 0.2)
     assert open_loop[:10].mean() <= 0.3 and open_loop[10:].mean() <= 0.5
@@ -77,13 +68,14 @@ def test_open_loop_misses_and_the_oracle_offset_fixes_it(switch_env):
 
 
 def test_mjx_matches_mujoco_c(switch_env, expert_runs):
-    """The MJX expert's actions replayed in MuJoCo C: the tip's path agrees to 1 mm and the
-    rocker's angle to 0.02 rad, and the switch goes off there too."""
+    """The MJX expert's actions replayed in MuJoCo C: the tip's path and every joint, the
+    rocker's among them, agree to 1e-4 (m, rad; measured 4e-7, float32's round-off), and
+    the switch goes off there too."""
     placements, states, actions = jax.tree.map(lambda x: x[:3], expert_runs)
     for k in range(3):
         tips, qpos = c_replay(switch_env, placements[k], actions[k], switch_env.task.set_placement_c)
-        np.testing.assert_allclose(np.asarray(states.data.site_xpos[k, :, 0]), tips, atol=1e-3)
-        np.testing.assert_allclose(np.asarray(states.data.qpos[k]), qpos, atol=2e-2)
+        np.testing.assert_allclose(np.asarray(states.data.site_xpos[k, :, 0]), tips, atol=1e-4)
+        np.testing.assert_allclose(np.asarray(states.data.qpos[k]), qpos, atol=1e-4)
         assert ls.ON_ANGLE + qpos[-1, ls.ROCKER_QPOS] < ls.SUCCESS_ANGLE
 
 

@@ -39,14 +39,12 @@ MAX_OPENING = 0.2
 SUCCESS_OPENING = 0.08
 TOLERANCE = np.array([0.015, 0.02])  # lateral and lift: how far off the replayed hooks still catch the bar
 REGION = np.array([0.04, 0.05])
-GRIP_TRAVEL = stretch.FINGER_OPEN - stretch.FINGER_CLOSED
 APPROACH_END, REACH_END, CLOSE_END, EPISODE = 8, 12, 14, 23
 APPROACH_Y = HANDLE[1] - 0.045  # the tip's y in front of the bar
 REACH_Y = HANDLE[1] + 0.022  # the hooks past the bar, short of the front
 PULL_Y = HANDLE[1] - 0.13
 DRAWER_QPOS = 5  # after the robot's three slides and two fingers
 
-_ROBOT = ("finger_left", "finger_right", "hook_left", "hook_right")
 WORLD = f"""
     <geom name="cabinet" type="box" size="0.25 0.2 0.3" pos="0 {FRONT_Y + 0.21} 0.45" rgba="0.55 0.4 0.28 1"/>
     <body name="drawer" pos="0 {FRONT_Y} {HANDLE[2]}">
@@ -54,16 +52,10 @@ WORLD = f"""
       <geom name="drawer_front" type="box" size="0.15 0.01 0.07" pos="0 0.01 0" rgba="0.85 0.72 0.5 1" mass="0.3"/>
       <geom name="drawer_side_l" type="box" size="0.005 0.15 0.05" pos="-0.14 0.16 0" rgba="0.75 0.62 0.42 1" mass="0.05"/>
       <geom name="drawer_side_r" type="box" size="0.005 0.15 0.05" pos="0.14 0.16 0" rgba="0.75 0.62 0.42 1" mass="0.05"/>
-      <geom name="post_top" type="box" size="0.005 {STANDOFF / 2:.4f} 0.005" pos="{HANDLE[0]} {-STANDOFF / 2:.4f} {BAR_HALF_LENGTH - 0.005}"
-            rgba="0.2 0.2 0.22 1" mass="0.01"/>
-      <geom name="post_bottom" type="box" size="0.005 {STANDOFF / 2:.4f} 0.005" pos="{HANDLE[0]} {-STANDOFF / 2:.4f} {-BAR_HALF_LENGTH + 0.005}"
-            rgba="0.2 0.2 0.22 1" mass="0.01"/>
-      <geom name="bar" type="capsule" fromto="{HANDLE[0]} {-STANDOFF:.4f} {-BAR_HALF_LENGTH} {HANDLE[0]} {-STANDOFF:.4f} {BAR_HALF_LENGTH}"
-            size="{BAR_RADIUS}" rgba="0.2 0.2 0.22 1" mass="0.02"/>
+      {stretch.bar_handle_xml(HANDLE[0], STANDOFF, BAR_HALF_LENGTH, BAR_RADIUS)}
     </body>
 """
-PAIRS = "\n    ".join([f'<pair geom1="{g}" geom2="bar"/>' for g in _ROBOT]
-                       + [f'<pair geom1="{h}" geom2="drawer_front"/>' for h in ("hook_left", "hook_right")])
+PAIRS = stretch.bar_handle_pairs("drawer_front")
 XML = stretch.scene_xml("drawer_open", WORLD, pairs=PAIRS, gripper=True)
 
 DEMO_PLACEMENTS = np.array([[0.0, 0.0]])
@@ -103,25 +95,18 @@ class DrawerOpen(StretchTask):
     # 2 cm would leave validation start poses only in the replay's own lateral band
     validation_distance: float = float(TOLERANCE.min())
     step_size: np.ndarray = dataclasses.field(
-        default_factory=lambda: np.array([stretch.STEP_SIZE] * 3 + [GRIP_TRAVEL], np.float32))
+        default_factory=lambda: np.array([stretch.STEP_SIZE] * 3 + [stretch.GRIP_TRAVEL], np.float32))
     placement_axes: tuple = (0, 2)  # lateral (x) and lift (z)
 
     def success(self, mjx_model, data, placement):
         return opening(data) > SUCCESS_OPENING
 
     def expert_action(self, mjx_model, data, placement, t):
-        """Plan on the servo targets (the commanded tip and grip): open and line up in
-        front of the bar, reach past it, close, pull back."""
-        cmd = jnp.asarray(stretch.HOME_TIP) + data.ctrl[:3]
-        t = t.astype(jnp.float32)
-        y_goal = jnp.where(t < APPROACH_END, APPROACH_Y, jnp.where(t < CLOSE_END, REACH_Y, PULL_Y))
-        span = jnp.where(t < APPROACH_END, APPROACH_END - t,
-                         jnp.where(t < REACH_END, REACH_END - t, jnp.where(t < CLOSE_END, 1.0, EPISODE - 1 - t)))
-        target = jnp.array([HANDLE[0], y_goal, HANDLE[2]])
-        move = (target - cmd) / jnp.maximum(span, 1.0) / stretch.STEP_SIZE
-        grip_goal = jnp.where(t < REACH_END, GRIP_TRAVEL, 0.0)
-        grip = (grip_goal - data.ctrl[3]) / GRIP_TRAVEL
-        return jnp.clip(jnp.concatenate([move, grip[None]]), -1.0, 1.0)
+        """Open and line up in front of the bar, reach past it, close, pull back."""
+        x, z = HANDLE[0], HANDLE[2]
+        return stretch.hook_and_pull(data, t, jnp.array([x, APPROACH_Y, z]), jnp.array([x, REACH_Y, z]),
+                                     jnp.array([x, PULL_Y, z]), EPISODE - 1 - t.astype(jnp.float32),
+                                     APPROACH_END, REACH_END, CLOSE_END)
 
     def dense_reward(self, mjx_model, data, placement):
         """Minus the tip's distance to the grasp point while the drawer is shut, plus its

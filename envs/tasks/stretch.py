@@ -42,6 +42,7 @@ FINGER_RADIUS = 0.006
 HOOK_LENGTH = 0.012  # each finger's inward hook, at its tip
 FINGER_OPEN = 0.035  # a finger's x from the gripper's axis, open
 FINGER_CLOSED = 0.014  # ... closed: the hooks' ends 2 mm apart
+GRIP_TRAVEL = FINGER_OPEN - FINGER_CLOSED  # each finger's, closed (0) to open
 GRIPPER_Y = 0.04 + ARM_LENGTH + 0.015  # the palm's front face from the base at arm = 0
 # The fingertip site (between the hook ends) at qpos = 0: x, y, z in the world.
 HOME_TIP = np.array([0.0, GRIPPER_Y + FINGER_LENGTH, LIFT_HOME - 0.03])
@@ -69,7 +70,7 @@ def scene_xml(name: str, world: str, *, pairs: str = "", gripper: bool = False) 
 
     Actuators in action order: x (base), y (arm), z (lift), then with `gripper` the grip
     (0 closed to `FINGER_OPEN - FINGER_CLOSED` open, each finger)."""
-    travel = FINGER_OPEN - FINGER_CLOSED if gripper else 0.0
+    travel = GRIP_TRAVEL if gripper else 0.0
     fingers = _finger_xml("left", -1, travel) + _finger_xml("right", 1, travel)
     grip_actuator = (f'<position name="grip" joint="finger_right" kp="500" ctrlrange="0 {travel:.4f}"/>'
                      if gripper else "")
@@ -123,6 +124,42 @@ def scene_xml(name: str, world: str, *, pairs: str = "", gripper: bool = False) 
   </actuator>
 </mujoco>
 """
+
+
+HOOKED = ("finger_left", "finger_right", "hook_left", "hook_right")  # the geoms that meet a handle bar
+
+
+def bar_handle_xml(x: float, standoff: float, half_length: float, radius: float) -> str:
+    """A vertical bar handle on two posts, for inside a door's or a drawer's body: the bar's
+    axis at lateral `x` and `standoff` in front (-y) of the body's origin, its posts
+    `half_length` above and below the origin (the bar's round ends reach `radius` further)."""
+    post = (f'type="box" size="0.005 {standoff / 2:.4f} 0.005" rgba="0.2 0.2 0.22 1" mass="0.01"')
+    return f"""
+      <geom name="post_top" {post} pos="{x} {-standoff / 2:.4f} {half_length - 0.005}"/>
+      <geom name="post_bottom" {post} pos="{x} {-standoff / 2:.4f} {-half_length + 0.005}"/>
+      <geom name="bar" type="capsule" fromto="{x} {-standoff:.4f} {-half_length} {x} {-standoff:.4f} {half_length}"
+            size="{radius}" rgba="0.2 0.2 0.22 1" mass="0.02"/>"""
+
+
+def bar_handle_pairs(front: str) -> str:
+    """The fingers and hooks against the bar, the hooks against the `front` it stands on."""
+    return "\n    ".join([f'<pair geom1="{g}" geom2="bar"/>' for g in HOOKED]
+                          + [f'<pair geom1="{h}" geom2="{front}"/>' for h in ("hook_left", "hook_right")])
+
+
+def hook_and_pull(data, t, approach, reach, pull, pull_span, approach_end, reach_end, close_end):
+    """The scripted hook-and-pull on the servo targets (the commanded tip and grip), in
+    [-1, 1]^4: open and go to the tip goal `approach` by step `approach_end`, reach
+    `reach` (the hooks past the bar) by `reach_end`, close until `close_end`, then head for
+    `pull`, `pull_span` steps away."""
+    cmd = jnp.asarray(HOME_TIP) + data.ctrl[:3]
+    t = t.astype(jnp.float32)
+    goal = jnp.where(t < approach_end, approach, jnp.where(t < close_end, reach, pull))
+    span = jnp.where(t < approach_end, approach_end - t,
+                     jnp.where(t < reach_end, reach_end - t, jnp.where(t < close_end, 1.0, pull_span)))
+    move = (goal - cmd) / jnp.maximum(span, 1.0) / STEP_SIZE
+    grip = (jnp.where(t < reach_end, GRIP_TRAVEL, 0.0) - data.ctrl[3]) / GRIP_TRAVEL
+    return jnp.clip(jnp.concatenate([move, grip[None]]), -1.0, 1.0)
 
 
 def tip_position(data) -> jnp.ndarray:

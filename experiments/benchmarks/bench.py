@@ -63,15 +63,43 @@ def _mujoco_renderer(model, size):
         return None, f"{type(e).__name__}: {e}"
 
 
-def bench_render(quick: bool) -> dict:
+def expert_datas(env, n, seed=0):
+    """`n` MuJoCo C states along the scripted expert's episodes at sampled placements (a
+    moving camera's views as a run sees them)."""
+    import mujoco
+    m = env.mj_model
+    placements = env.sample_placements(jax.random.PRNGKey(seed), -(-n // (env.episode_length + 1)))
+    states, _ = jax.jit(jax.vmap(lambda p: env.rollout(env.expert_action, p)))(placements)
+    qpos = np.asarray(states.data.qpos).reshape(-1, m.nq)[:n]
+    mocap = np.asarray(states.data.mocap_pos).reshape(-1, m.nmocap, 3)[:n] if m.nmocap else None
+    out = []
+    for i, q in enumerate(qpos):
+        d = mujoco.MjData(m)
+        d.qpos[:] = q
+        if mocap is not None:
+            d.mocap_pos[:] = mocap[i]
+        mujoco.mj_forward(m, d)
+        out.append(d)
+    return out
+
+
+RENDER_TASKS = ("peg_in_cup", "light_switch")  # a fixed camera, and the egocentric camera in the gripper
+
+
+def render_key(task: str) -> str:
+    """The results' key of a scene's renderer cost: "render" for peg-in-cup, "render_<task>" for the others."""
+    return "render" if task == RENDER_TASKS[0] else f"render_{task}"
+
+
+def bench_render(quick: bool, task: str = "peg_in_cup") -> dict:
     import envs
     from envs import render as R
     from mujoco import mjx
-    env = envs.make("peg_in_cup")
+    env = envs.make(task)
     size, reps = 84, (3 if quick else 10)
     batches = (1, 16) if quick else (1, 16, 64, 256)
-    datas = random_peg_datas(env, max(batches))
-    res = {"scene": "peg_in_cup", "camera": env.camera, "size": size, "jax_ms_per_frame": {}}
+    datas = random_peg_datas(env, max(batches)) if task == "peg_in_cup" else expert_datas(env, max(batches))
+    res = {"scene": task, "camera": env.camera, "size": size, "jax_ms_per_frame": {}}
     ren, err = _mujoco_renderer(env.mj_model, size)
     if ren is not None:
         def mj():
@@ -94,7 +122,8 @@ def bench_render(quick: bool) -> dict:
     return res
 
 
-ENV_TASKS = ("peg_in_cup", "key_insertion", "bagel_flip", "cube_flip", "bottle_cap", "bill_pick")  # the scenes whose step cost is measured
+ENV_TASKS = ("peg_in_cup", "key_insertion", "bagel_flip", "cube_flip", "bottle_cap", "bill_pick", "light_switch",
+             "drawer_open", "door_open")  # the scenes whose step cost is measured
 BENCH_ACTION = np.array([0.3, -0.2, -0.5, 0.1])  # repeated to the action size, every step
 
 
@@ -432,11 +461,12 @@ def goal_status(results: dict) -> list[str]:
     """One line per goal: met or not, with the number measured in this run."""
     out = []
     verdict = lambda ok: "**met**" if ok else "**not met**"
-    r = results.get("render")
-    if r and "speedup_vs_mujoco" in r:
-        best = max((v, b) for b, v in r["speedup_vs_mujoco"].items() if b != "1")
-        out.append(f"- Rendering >= 25x MuJoCo's renderer batched: {verdict(best[0] >= 25)}: "
-                   f"{best[0]:.1f}x at best (batch {best[1]}).")
+    for task in RENDER_TASKS:
+        r = results.get(render_key(task))
+        if r and "speedup_vs_mujoco" in r:
+            best = max((v, b) for b, v in r["speedup_vs_mujoco"].items() if b != "1")
+            out.append(f"- Rendering ({task}'s {r['camera']}) >= 25x MuJoCo's renderer batched: "
+                       f"{verdict(best[0] >= 25)}: {best[0]:.1f}x at best (batch {best[1]}).")
     for task in ENV_TASKS:
         e = results.get(env_key(task))
         if e and "64" in e.get("speedup_vs_c_loop", {}):
@@ -472,10 +502,12 @@ def markdown(results: dict, notes: str = "") -> str:
          "Each ratio is measured side by side in the same run; times are medians (min..max) over repetitions.", "",
          "Machine: " + ", ".join(f"{k} {v}" for k, v in results["machine"].items()), "", GOALS, ""]
     fmt = lambda t: f"{t['median']:.3g} ({t['min']:.3g}..{t['max']:.3g})"
-    r = results.get("render")
-    if r:
-        L += ["## Renderer (84x84, peg-in-cup camera), ms per frame", "", "| batch | JAX | speedup vs MuJoCo |",
-              "|---|---|---|"]
+    for task in RENDER_TASKS:
+        r = results.get(render_key(task))
+        if not r:
+            continue
+        L += [f"## Renderer (84x84, {task}'s camera `{r['camera']}`), ms per frame", "",
+              "| batch | JAX | speedup vs MuJoCo |", "|---|---|---|"]
         for b, t in r["jax_ms_per_frame"].items():
             L.append(f"| {b} | {fmt(t)} | {r.get('speedup_vs_mujoco', {}).get(b, float('nan')):.1f}x |")
         L += ["", f"MuJoCo renderer: {fmt(r['mujoco_ms_per_frame']) if 'mujoco_ms_per_frame' in r else r.get('mujoco_skipped')} ms per frame.", ""]
@@ -581,7 +613,7 @@ def markdown(results: dict, notes: str = "") -> str:
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m experiments.benchmarks.bench", description=__doc__)
     p.add_argument("--quick", action="store_true", help="small sizes (for the test suite)")
-    p.add_argument("--only", default=None, help="comma list of: render,env,env_key_insertion,env_bagel_flip,env_cube_flip,env_bottle_cap,env_bill_pick,ot,encoder,seeds,devices,round,rot (writes "
+    p.add_argument("--only", default=None, help="comma list of: render,render_light_switch,env,env_key_insertion,env_bagel_flip,env_cube_flip,env_bottle_cap,env_bill_pick,env_light_switch,env_drawer_open,env_door_open,ot,encoder,seeds,devices,round,rot (writes "
                    "benchmarks_partial.json and BENCHMARKS_partial.md; the full run's files stay)")
     p.add_argument("--out", default=None, help="directory for the JSON and markdown (default: repo root)")
     p.add_argument("--e2e", action="store_true", help="FISH end to end (5 seeds) instead of 1-5")
@@ -606,10 +638,10 @@ def main(argv=None):
             json.dump(res, f, indent=2)
         print(json.dumps(res["timing_s"], indent=1))
         return res
-    names = ["render", *map(env_key, ENV_TASKS), "ot", "encoder", "seeds", "devices", "round", "rot"]
+    names = [*map(render_key, RENDER_TASKS), *map(env_key, ENV_TASKS), "ot", "encoder", "seeds", "devices", "round", "rot"]
     if args.only:
         names = [n for n in args.only.split(",") if n]
-    fns = {"render": bench_render, "ot": bench_ot, "encoder": bench_encoder, "seeds": bench_seeds,
+    fns = {**{render_key(t): functools.partial(bench_render, task=t) for t in RENDER_TASKS}, "ot": bench_ot, "encoder": bench_encoder, "seeds": bench_seeds,
            "devices": bench_devices, "round": bench_round, "rot": bench_rot,
            **{env_key(t): functools.partial(bench_env, task=t) for t in ENV_TASKS}}
     results = {"machine": machine_info(), "quick": args.quick}
