@@ -143,3 +143,18 @@ def test_success_and_dense_reward():
     assert r(press + np.array([0, -0.05, 0]), ls.ON_ANGLE) == pytest.approx(-0.05, abs=1e-6)
     assert r(press + np.array([0, -0.05, 0]), ls.OFF_ANGLE) == pytest.approx(0.1, abs=1e-6)
     assert r(press, 0.0) > r(press, ls.ON_ANGLE)
+
+
+def test_start_poses_outside_the_range_are_refused(tmp_path, capsys):
+    """`--eval-placements` with a start pose beyond the lift's range: a one-line error that
+    names the range, and nothing written."""
+    from experiments.run import main
+    far = tmp_path / "far.npy"
+    np.save(far, np.array([[0.0, 0.0], [0.0, 0.05]]))
+    out = tmp_path / "never"
+    with pytest.raises(SystemExit) as e:
+        main(["--task", "light_switch", "--out", str(out), "--eval-placements", str(far)])
+    err = capsys.readouterr().err.strip()
+    assert e.value.code != 0 and len(err.splitlines()) == 1, err
+    assert "1 of 2 lie outside the region [[-0.04, -0.035], [0.04, 0.035]]" in err, err
+    assert not out.exists()
