@@ -76,7 +76,8 @@ def grasp_point():
 
 @dataclasses.dataclass(frozen=True)
 class DoorOpen(DrawerOpen):
-    """The drawer's task (action, start poses, guidance, evaluation set) on a hinged door."""
+    # the drawer's task (action, start poses, guidance, evaluation set) on a hinged door;
+    # no docstring of its own: the task list (`--list`) reads the module's first line
     name: str = "door_open"
     xml: str = XML
     episode_length: int = EPISODE
