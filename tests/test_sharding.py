@@ -114,9 +114,11 @@ def _metrics(out):
 
 def test_two_processes_with_gloo_give_the_single_process_metrics(tmp_path):
     """Three seeds over two processes of one host device each (jax.distributed on
-    127.0.0.1, gloo collectives), against one process on one device: the same history
-    (every round's returns, losses and evaluations) and final metrics, bitwise; only
-    process 0 writes."""
+    127.0.0.1, gloo collectives), against one process on one device: the same final
+    metrics, exactly, and the same history (every round's returns, losses and
+    evaluations) to 1e-5 relative (bitwise on some CPUs; on the AMD EPYC of 2026-12-24 the
+    padded process's seed's losses and returns differed by 1.7e-6, a batch of three
+    against one of two); only process 0 writes."""
     cache = str(tmp_path / "cache")
     single, multi = str(tmp_path / "single"), str(tmp_path / "multi")
     common = TINY + ["--devices", "1", "--cache-dir", cache]
@@ -139,7 +141,11 @@ def test_two_processes_with_gloo_give_the_single_process_metrics(tmp_path):
     assert "success" in outs[1][0] and "success" not in outs[2][0]  # process 1 reports nothing
     m1, h1 = _metrics(single)
     m2, h2 = _metrics(multi)
-    assert m1 == m2 and json.dumps(h1) == json.dumps(h2)  # as text: the rounds' skipped evaluations are NaN
+    assert m1 == m2
+    assert [sorted(r) for r in h1] == [sorted(r) for r in h2]
+    for r1, r2 in zip(h1, h2):  # the rounds' skipped evaluations are NaN on both sides
+        for k in r1:
+            np.testing.assert_allclose(np.asarray(r1[k], float), np.asarray(r2[k], float), rtol=1e-5, err_msg=k)
     assert all(v != v for row in h1 for v in row["eval_success"]) and len(m1["success_per_seed"]) == 3
     with open(os.path.join(multi, "metrics.json")) as f:
         assert json.load(f)["devices"] == {"count": 2, "processes": 2, "platform": "cpu"}
