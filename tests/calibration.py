@@ -12,6 +12,7 @@ from mujoco import mjx
 
 import envs
 from envs import render as R
+from envs.demos import collect_demos
 from envs.tasks import hand
 
 OFFSET_SCALE = 0.2  # the residual's reach used by FISH (the authors' offset scale)
@@ -60,7 +61,6 @@ def start_pose_replays(env, n_sampled=40):
     poses then `n_sampled` sampled ones (key 11): success arrays (open_loop, oracle).  The
     servo targets start at the start pose, so the oracle steers their offset from the
     demo's onto the demo's own start pose: the commanded path is the demo's."""
-    from envs.demos import collect_demos
     axes = np.asarray(env.task.placement_axes)
     wanted = lambda p, q, t: jnp.zeros(env.action_size).at[axes].set(q)
     replay = replay_policy(env, collect_demos(env), wanted)

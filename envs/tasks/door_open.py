@@ -96,9 +96,7 @@ class DoorOpen(DrawerOpen):
     def dense_reward(self, mjx_model, data, placement):
         """Minus the tip's distance to the hooked point while the door is shut, plus its
         angle (in units of 10 cm of the tip's path at the success angle)."""
-        progress = jnp.clip(door_angle(data) / SUCCESS_ANGLE, 0.0, 1.0)
-        distance = jnp.linalg.norm(tip_position(data) - grasp_point())
-        return -(1.0 - progress) * distance + 0.1 * progress
+        return stretch.reach_then_progress(data, grasp_point(), door_angle(data) / SUCCESS_ANGLE)
 
     def state_features(self, mjx_model, data, placement):
         """Tip xyz from home, the start pose and the grip (centimetres), the door's angle

@@ -111,9 +111,7 @@ class DrawerOpen(StretchTask):
     def dense_reward(self, mjx_model, data, placement):
         """Minus the tip's distance to the grasp point while the drawer is shut, plus its
         opening (in units of 10 cm of the tip's path at the success opening)."""
-        progress = jnp.clip(opening(data) / SUCCESS_OPENING, 0.0, 1.0)
-        distance = jnp.linalg.norm(tip_position(data) - grasp_point())
-        return -(1.0 - progress) * distance + 0.1 * progress
+        return stretch.reach_then_progress(data, grasp_point(), opening(data) / SUCCESS_OPENING)
 
     def state_features(self, mjx_model, data, placement):
         """Tip xyz from home and the start pose (centimetres), the grip and the drawer's

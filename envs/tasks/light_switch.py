@@ -120,9 +120,7 @@ class LightSwitch(StretchTask):
     def dense_reward(self, mjx_model, data, placement):
         """Minus the tip's distance to the press point while the rocker is on, plus the
         rocker's progress towards off (in units of 10 cm of the tip's path)."""
-        progress = jnp.clip((ON_ANGLE - rocker_angle(data)) / (ON_ANGLE - OFF_ANGLE), 0.0, 1.0)
-        distance = jnp.linalg.norm(tip_position(data) - press_point())
-        return -(1.0 - progress) * distance + 0.1 * progress
+        return stretch.reach_then_progress(data, press_point(), (ON_ANGLE - rocker_angle(data)) / (ON_ANGLE - OFF_ANGLE))
 
     def state_features(self, mjx_model, data, placement):
         """Tip xyz from home and the start pose (centimetres), the rocker's angle (radians)."""

@@ -167,6 +167,15 @@ def tip_position(data) -> jnp.ndarray:
     return data.site_xpos[0]
 
 
+def reach_then_progress(data, goal, progress):
+    """The Stretch tasks' dense reward: minus the tip's distance to `goal` while nothing has
+    moved, blended into the task's `progress` (clipped to [0, 1]; 1 is worth 10 cm of the
+    tip's path)."""
+    progress = jnp.clip(progress, 0.0, 1.0)
+    distance = jnp.linalg.norm(tip_position(data) - goal)
+    return -(1.0 - progress) * distance + 0.1 * progress
+
+
 class StretchTask(DeltaTargetTask):
     """The robot's start pose from a placement: the slides `placement_axes` (of x, y, z)
     start offset by the placement, their servos' targets too.  A subclass declares
