@@ -40,12 +40,23 @@ def train_inputs(env: Env, demos, cfg) -> tuple[EnvFns, Demos]:
     return env_fns(env), as_train_demos(demos)
 
 
+def scene_digest(env: Env) -> str:
+    """A digest of the task's full definition and the env's views: what the scripted demos are made from."""
+    return hashlib.sha1(repr((env.task, env.image_size, env.frame_stack, env.shadows)
+                             + ((env.views,) if len(env.views) > 1 else ())
+                             + (('full',) if env.full_width_views else ())).encode()).hexdigest()[:10]
+
+
 def demos_cache_path(env: Env, cache_dir: str = DEFAULT_CACHE) -> str:
     """Where `get_demos` caches the scripted demos, keyed by the task's full definition."""
-    scene = hashlib.sha1(repr((env.task, env.image_size, env.frame_stack, env.shadows)
-                                       + ((env.views,) if len(env.views) > 1 else ())
-                                       + (('full',) if env.full_width_views else ())).encode()).hexdigest()[:10]
-    return os.path.join(cache_dir, env.name, f"demos_{env.image_size}px_fs{env.frame_stack}_{scene}.npz")
+    return os.path.join(cache_dir, env.name, f"demos_{env.image_size}px_fs{env.frame_stack}_{scene_digest(env)}.npz")
+
+
+def demos_source(env: Env, path: str | None, demos) -> str:
+    """What names a run's demos across machines: "expert <scene digest>" for the scripted
+    expert's (another CPU rounds their pixels and actions differently, so their bytes
+    differ while their definition does not), "file <demos_digest>" for a --demos file."""
+    return f"file {demos_digest(demos)}" if path is not None else f"expert {scene_digest(env)}"
 
 
 def get_demos(env: Env, path: str | None = None, cache_dir: str = DEFAULT_CACHE):

@@ -170,7 +170,10 @@ def config_differences(old: dict, record: dict) -> set:
     old = {k: v for k, v in old.items() if k in record or RETIRED_FIELDS.get(k, object()) != v}
     defaults = _json_defaults(TrainConfig, skip=("ddpg",))
     defaults["recipe"] = "fish"  # runs recorded before recipes had names ran the fish recipe
-    diff = {k for k in (set(old) | set(record)) - {"ddpg"}
+    # The demos are judged by their source (their bytes differ from CPU to CPU); a record
+    # made before sources were recorded, by their bytes.
+    unjudged = "demos" if "demos_source" in old else "demos_source"
+    diff = {k for k in (set(old) | set(record)) - {"ddpg", unjudged}
             if (old[k] if k in old else defaults.get(k, object())) != record.get(k)}
     if "ddpg" in record:
         old_ddpg, ddpg_defaults = old.get("ddpg", {}), _json_defaults(DDPGConfig)
@@ -184,7 +187,9 @@ def _json_defaults(cls, skip=()) -> dict:
                                   if f.name not in skip and f.default is not dataclasses.MISSING}, default=float))
 
 
-def config_record(args, cfg: TrainConfig, demos) -> dict:
+def config_record(args, cfg: TrainConfig, demos, demos_source: str) -> dict:
+    """The run's config as its config.json records it: what `config_differences` compares
+    (`demos_source`: `common.demos_source`)."""
     rec = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "ddpg"}
     # DDPG's settings as the run reads them: all for online rounds, the residual's reach for
     # the reward check alone, none for a base's evaluation
@@ -193,7 +198,7 @@ def config_record(args, cfg: TrainConfig, demos) -> dict:
     else:
         rec["ddpg"] = {"offset_scale": cfg.ddpg.offset_scale} if args.method == "reward-check" else {}
     rec.update(task=args.task, method=args.method, recipe=args.recipe, seeds=args.seed_list,
-               demos=common.demos_digest(demos), rounds=cfg.rounds)
+               demos=common.demos_digest(demos), demos_source=demos_source, rounds=cfg.rounds)
     return json.loads(json.dumps(rec, default=float))
 
 
@@ -291,7 +296,7 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
     out = args.out
     if primary:
         os.makedirs(out, exist_ok=True)
-    record = config_record(args, cfg, demos)
+    record = config_record(args, cfg, demos, common.demos_source(env, args.demos, demos))
     cfg_path = os.path.join(out, "config.json")
     if args.resume and os.path.exists(cfg_path):
         with open(cfg_path) as f:

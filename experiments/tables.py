@@ -182,7 +182,7 @@ def plan(tables, tasks, seeds: str, runs_dir: str, cache_dir: str, quick: bool =
                 out = os.path.join(runs_dir, task, _slug(row))
                 args = run.parse_args(argv + ["--out", out])
                 cfg = build_config(args, env).for_env(common.env_fns(env))
-                record = config_record(args, cfg, demos)
+                record = config_record(args, cfg, demos, common.demos_source(env, None, demos))
                 out = by_record.setdefault(json.dumps(record, sort_keys=True), out)
                 kept = None if kept_dir is None else os.path.join(kept_dir, os.path.relpath(out, runs_dir))
                 cells[(key, row.label, task)] = Cell(key, row, task, tuple(argv), out, record, kept)

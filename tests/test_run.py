@@ -387,6 +387,30 @@ def test_resume_config_check_tolerates_fields_added_since_at_their_defaults():
     assert config_differences({**old, "ddpg": {}}, {**record, "ddpg": {"actor_lr": 3e-4}}) == {"ddpg.actor_lr"}
 
 
+def test_demos_are_judged_by_their_source_where_both_records_name_one():
+    """The scripted expert's demos come out with other bytes on another CPU: a record naming
+    the same source matches whatever its bytes, one made before sources by its bytes alone."""
+    from experiments.pipeline import config_differences
+    here = {"frames": 2000, "demos": "aaa", "demos_source": "expert s1"}
+    assert config_differences({**here, "demos": "bbb"}, here) == set()
+    assert config_differences({**here, "demos_source": "expert s2"}, here) == {"demos_source"}
+    assert config_differences({**here, "demos_source": "file aaa"}, here) == {"demos_source"}
+    before = {"frames": 2000, "demos": "aaa"}  # recorded before demos_source
+    assert config_differences(before, here) == set()
+    assert config_differences({**before, "demos": "bbb"}, here) == {"demos"}
+
+
+def test_demos_source_names_the_scene_for_the_expert_and_the_bytes_for_a_file():
+    from experiments import common
+    env = SimpleNamespace(task=("a task",), image_size=84, frame_stack=1, shadows=False, views=("cam",),
+                          full_width_views=False)
+    demos = SimpleNamespace(pixels=np.zeros((1, 10, 2, 2, 3), np.uint8), actions=np.zeros((1, 10, 3)))
+    assert common.demos_source(env, None, demos) == f"expert {common.scene_digest(env)}"
+    assert common.demos_source(env, "d.npz", demos) == f"file {common.demos_digest(demos)}"
+    other = SimpleNamespace(**{**vars(env), "task": ("another task",)})
+    assert common.scene_digest(other) != common.scene_digest(env)
+
+
 def test_a_base_records_none_of_ddpgs_settings_and_the_reward_check_its_reach():
     """A base's evaluation reads no DDPG setting, so its cells stay valid when the recipe's
     DDPG changes; the reward check reads the residual's reach alone."""
@@ -396,7 +420,7 @@ def test_a_base_records_none_of_ddpgs_settings_and_the_reward_check_its_reach():
     def record(method):
         cfg = train.TrainConfig(method=method).for_env(env)
         args = SimpleNamespace(task="t", method=method, recipe="fish", seed_list=[0])
-        return config_record(args, cfg, SimpleNamespace(pixels=np.zeros((1, 1)), actions=np.zeros(1)))
+        return config_record(args, cfg, SimpleNamespace(pixels=np.zeros((1, 1)), actions=np.zeros(1)), "expert x")
     assert record("openloop")["ddpg"] == {} and record("bc")["ddpg"] == {}
     assert record("reward-check")["ddpg"] == {"offset_scale": 0.2}
     assert record("fish")["ddpg"]["actor_lr"] == train.TrainConfig().ddpg.actor_lr
@@ -533,6 +557,16 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
     again = tables.main(argv + ["--no-run"])
     assert "2 done, 0 not finished" in capsys.readouterr().err
     assert [r["cells"] for r in again["methods"]["rows"]] == [r["cells"] for r in last["methods"]["rows"]]
+    # a kept cell whose demos came out with other bytes (another CPU) from the same source
+    # stays finished; one from another source does not
+    kept_config = os.path.join(out, "cells", "peg_in_cup", "openloop", "config.json")
+    with open(kept_config) as f:
+        record = json.load(f)
+    for changed, expected in (({"demos": "0" * 10}, "2 done"), ({"demos_source": "expert 0"}, "1 done")):
+        with open(kept_config, "w") as f:
+            json.dump({**record, **changed}, f)
+        tables.main(argv + ["--no-run"])
+        assert f"{expected}, {2 - int(expected[0])} not finished" in capsys.readouterr().err
 
 
 def test_tables_report_a_corrupt_cell_by_path_and_recompute_it_only_when_asked(full_run, tmp_path, cache, capsys):
