@@ -298,19 +298,39 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
         os.makedirs(out, exist_ok=True)
     record = config_record(args, cfg, demos, common.demos_source(env, args.demos, demos))
     cfg_path = os.path.join(out, "config.json")
+    old_demos = record["demos"]
     if args.resume and os.path.exists(cfg_path):
         with open(cfg_path) as f:
             old = json.load(f)
         diff = config_differences(old, record)
         if diff:
             raise common.CheckpointError(f"--resume: {out} was made with a different config ({sorted(diff)})")
+        old_demos = old.get("demos", old_demos)
+    cache_dir = args.cache_dir or common.DEFAULT_CACHE
+    ckpt_dir = os.path.join(out, "checkpoints")
+    latest = os.path.join(ckpt_dir, "latest")
+    resuming = args.resume and os.path.exists(latest)
+    phase1_ckpt = os.path.join(ckpt_dir, "phase1")
+
+    # A resume reads the run's own encoders: BC on this machine's demos (other bytes on
+    # another CPU) would not give the encoders its agent learned on.
+    own_encoders = resuming and not state_obs and os.path.exists(phase1_ckpt)
+    if resuming and not state_obs and not own_encoders and old_demos != record["demos"]:
+        raise common.CheckpointError(f"--resume: {out} was made from demos with other bytes ({old_demos}; here "
+                                     f"{record['demos']}) and keeps no phase-1 checkpoint to resume from")
+    if own_encoders:
+        record = {**record, "demos": old_demos}  # the bytes its encoders and agent were made from
     if primary:
         write_json(cfg_path, record)
-    cache_dir = args.cache_dir or common.DEFAULT_CACHE
 
     t0 = time.time()
-    # the state diagnostic has no phase 1: the same empty parameters for every seed
-    bc_host = {} if state_obs else phase1(program, cfg, env, demos, seeds, k_bc, cache_dir, mesh)
+    if state_obs:  # the state diagnostic has no phase 1: the same empty parameters for every seed
+        bc_host = {}
+    elif own_encoders:
+        like = jax.eval_shape(jax.vmap(lambda k: program.pretrain(k)[0]), k_bc)
+        bc_host = jax.tree.map(np.asarray, common.load_tree(phase1_ckpt, like)[0])
+    else:
+        bc_host = phase1(program, cfg, env, demos, seeds, k_bc, cache_dir, mesh)
     timing["phase1_bc"] = time.time() - t0
     # Every seed-batched program below runs on the mesh, the seed axis padded to a multiple
     # of its size (fish_jax.sharding); outputs are cut back to the run's seeds on the host.
@@ -331,9 +351,6 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
     final_eval = over_seeds(jax.vmap(lambda c, a: program.evaluate(c, a, jnp.asarray(placements), not state_obs),
                                      in_axes=(0, 0 if online else None)), mesh, (0, 0 if online else None))
     eval_tag = "final_eval" + hashlib.sha1(np.asarray(placements, np.float32).tobytes()).hexdigest()
-    ckpt_dir = os.path.join(out, "checkpoints")
-    latest = os.path.join(ckpt_dir, "latest")
-    resuming = args.resume and os.path.exists(latest)
     if args.method != "reward-check" and not resuming:
         # The online programs compile beside the reward check (a resumed carry is compiled
         # for as loaded, below).
@@ -372,8 +389,8 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
         done_rounds = int(json.loads(m["round"]))
         with open(os.path.join(out, "history.json")) as f:
             history = json.load(f)[:done_rounds]
-    elif not state_obs and primary and not os.path.exists(os.path.join(ckpt_dir, "phase1")):
-        common.save_tree(os.path.join(ckpt_dir, "phase1"), bc_host, meta)
+    elif not state_obs and primary and not os.path.exists(phase1_ckpt):
+        common.save_tree(phase1_ckpt, bc_host, meta)
 
     t0 = time.time()
     compile_time = 0.0

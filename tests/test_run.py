@@ -112,6 +112,29 @@ def test_eval_placements_file(full_run, tmp_path, cache):
     assert os.path.exists(os.path.join(out, "metrics_fresh.json"))
 
 
+def test_resume_from_demos_with_other_bytes_reads_the_runs_own_encoders(full_run, tmp_path, cache, monkeypatch,
+                                                                         capsys):
+    """A finished run copied to a machine whose scripted demos come out with other bytes (the
+    same source): --resume evaluates with the run's phase-1 checkpoint, never BC on this
+    machine's demos, and gets the run's success; without that checkpoint it refuses."""
+    from experiments import pipeline
+    out_full, res_full = full_run
+    out = str(tmp_path / "copied")
+    shutil.copytree(out_full, out)
+    config = os.path.join(out, "config.json")
+    with open(config) as f:
+        record = json.load(f)
+    with open(config, "w") as f:
+        json.dump({**record, "demos": "0" * 10}, f)
+    monkeypatch.setattr(pipeline, "phase1", lambda *a, **k: pytest.fail("BC ran on this machine's demos"))
+    res = main(TINY + ["--out", out, "--cache-dir", cache, "--resume"])
+    assert res["success_per_seed"] == res_full["success_per_seed"]
+    with open(config) as f:
+        assert json.load(f)["demos"] == "0" * 10  # the bytes the run was made from
+    shutil.rmtree(os.path.join(out, "checkpoints", "phase1"))
+    _fails(TINY + ["--out", out, "--cache-dir", cache, "--resume"], capsys, "phase-1 checkpoint")
+
+
 # What the CLI itself writes on a run (experiments/pipeline.py's progress lines and
 # final summary); anything else is a library's warning or log line.
 PROJECT_LINES = ("phase 1: ", "reward check: ", "phase 2: ", "compiling the evaluation",
