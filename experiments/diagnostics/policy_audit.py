@@ -83,7 +83,10 @@ def main(argv=None):
                       ddpg=DDPGConfig(**record["ddpg"]))
     env = envs.make("peg_in_cup")
     demos = common.get_demos(env, None, args.cache_dir or common.DEFAULT_CACHE)
-    if common.demos_digest(demos) != record["demos"]:
+    # its encoders come from its phase-1 checkpoint; the demos only need the same source
+    same_demos = (record["demos_source"] == common.demos_source(env, None, demos) if "demos_source" in record
+                  else common.demos_digest(demos) == record["demos"])
+    if not same_demos:
         raise SystemExit(f"error: {args.run} was made with other demos")
     fns, train_demos = common.train_inputs(env, demos, cfg)
     program = make_train(fns, train_demos, cfg)
