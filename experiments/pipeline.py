@@ -339,7 +339,9 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
     unpad = lambda tree: jax.tree.map(lambda x: x[:n_seeds], to_host(tree))
 
     # the full DDPG config: a base's record leaves it out, its (unused) agent's init reads it
-    key = (program_key({**record, "ddpg": dataclasses.asdict(cfg.ddpg)}, env, demos)
+    # (the bytes of the demos the programs are built from: a resume's record keeps its own)
+    key = (program_key({**record, "demos": common.demos_digest(demos), "ddpg": dataclasses.asdict(cfg.ddpg)},
+                       env, demos)
            + f"-mesh{[d.id for d in mesh.devices.flat]}")
     init = over_seeds(jax.vmap(program.init, in_axes=(0, None) if state_obs else 0), mesh,
                       (0, None) if state_obs else 0)
