@@ -187,6 +187,18 @@ def _json_defaults(cls, skip=()) -> dict:
                                   if f.name not in skip and f.default is not dataclasses.MISSING}, default=float))
 
 
+def same_demos(old: dict, record: dict) -> bool:
+    """Whether two config records name the same demos (`config_differences`' rule)."""
+    keys = ("demos", "demos_source")
+    return not config_differences({k: old[k] for k in keys if k in old}, {k: record[k] for k in keys})
+
+
+def run_encoders(phase1_checkpoint: str, program, k_bc):
+    """A run's phase-1 encoders (host arrays, stacked over its seeds) from its checkpoint."""
+    like = jax.eval_shape(jax.vmap(lambda k: program.pretrain(k)[0]), k_bc)
+    return jax.tree.map(np.asarray, common.load_tree(phase1_checkpoint, like)[0])
+
+
 def config_record(args, cfg: TrainConfig, demos, demos_source: str) -> dict:
     """The run's config as its config.json records it: what `config_differences` compares
     (`demos_source`: `common.demos_source`)."""
@@ -318,6 +330,7 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
     if resuming and not state_obs and not own_encoders and old_demos != record["demos"]:
         raise common.CheckpointError(f"--resume: {out} was made from demos with other bytes ({old_demos}; here "
                                      f"{record['demos']}) and keeps no phase-1 checkpoint to resume from")
+    here_demos = record["demos"]  # the bytes of the demos this process builds its programs from
     if own_encoders:
         record = {**record, "demos": old_demos}  # the bytes its encoders and agent were made from
     if primary:
@@ -327,8 +340,7 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
     if state_obs:  # the state diagnostic has no phase 1: the same empty parameters for every seed
         bc_host = {}
     elif own_encoders:
-        like = jax.eval_shape(jax.vmap(lambda k: program.pretrain(k)[0]), k_bc)
-        bc_host = jax.tree.map(np.asarray, common.load_tree(phase1_ckpt, like)[0])
+        bc_host = run_encoders(phase1_ckpt, program, k_bc)
     else:
         bc_host = phase1(program, cfg, env, demos, seeds, k_bc, cache_dir, mesh)
     timing["phase1_bc"] = time.time() - t0
@@ -339,9 +351,8 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
     unpad = lambda tree: jax.tree.map(lambda x: x[:n_seeds], to_host(tree))
 
     # the full DDPG config: a base's record leaves it out, its (unused) agent's init reads it
-    # (the bytes of the demos the programs are built from: a resume's record keeps its own)
-    key = (program_key({**record, "demos": common.demos_digest(demos), "ddpg": dataclasses.asdict(cfg.ddpg)},
-                       env, demos)
+    # (keyed by the demos the programs are built from: a resume's record keeps its own bytes)
+    key = (program_key({**record, "demos": here_demos, "ddpg": dataclasses.asdict(cfg.ddpg)}, env, demos)
            + f"-mesh{[d.id for d in mesh.devices.flat]}")
     init = over_seeds(jax.vmap(program.init, in_axes=(0, None) if state_obs else 0), mesh,
                       (0, None) if state_obs else 0)

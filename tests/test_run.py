@@ -421,6 +421,9 @@ def test_demos_are_judged_by_their_source_where_both_records_name_one():
     before = {"frames": 2000, "demos": "aaa"}  # recorded before demos_source
     assert config_differences(before, here) == set()
     assert config_differences({**before, "demos": "bbb"}, here) == {"demos"}
+    from experiments.pipeline import same_demos  # the same rule on the demos alone
+    assert same_demos({"frames": 1000, "demos": "bbb", "demos_source": "expert s1"}, here)
+    assert not same_demos({**here, "demos_source": "expert s2"}, here) and not same_demos({**before, "demos": "b"}, here)
 
 
 def test_demos_source_names_the_scene_for_the_expert_and_the_bytes_for_a_file():

@@ -61,7 +61,7 @@ def main(argv=None):
 
     import envs
     from envs.tasks.peg_in_cup import tip_position
-    from experiments import common
+    from experiments import common, pipeline
     from fish_jax.ddpg import DDPGConfig
     from fish_jax.train import TrainConfig, make_train
 
@@ -83,17 +83,14 @@ def main(argv=None):
                       ddpg=DDPGConfig(**record["ddpg"]))
     env = envs.make("peg_in_cup")
     demos = common.get_demos(env, None, args.cache_dir or common.DEFAULT_CACHE)
-    # its encoders come from its phase-1 checkpoint; the demos only need the same source
-    same_demos = (record["demos_source"] == common.demos_source(env, None, demos) if "demos_source" in record
-                  else common.demos_digest(demos) == record["demos"])
-    if not same_demos:
+    here = {"demos": common.demos_digest(demos), "demos_source": common.demos_source(env, None, demos)}
+    if not pipeline.same_demos(record, here):  # its encoders are its own (phase-1 checkpoint)
         raise SystemExit(f"error: {args.run} was made with other demos")
     fns, train_demos = common.train_inputs(env, demos, cfg)
     program = make_train(fns, train_demos, cfg)
     seeds = record["seeds"]
     _, k_bc, k_rl = common.seed_keys(seeds)
-    like_bc = jax.eval_shape(jax.vmap(program.pretrain), k_bc)[0]
-    bc, _ = common.load_tree(os.path.join(args.run, "checkpoints", "phase1"), like_bc)
+    bc = pipeline.run_encoders(os.path.join(args.run, "checkpoints", "phase1"), program, k_bc)
     start, ctx = jax.jit(jax.vmap(program.init))(k_rl, bc)
     trained, _ = common.load_tree(os.path.join(args.run, "checkpoints", args.checkpoint), start)
 
