@@ -12,19 +12,25 @@ from mujoco import mjx
 
 import envs
 from envs import render as R
-from envs.demos import collect_demos
+from envs.demos import Demos
 from envs.tasks import hand
 
 OFFSET_SCALE = 0.2  # the residual's reach used by FISH (the authors' offset scale)
 
 
 def expert_rollouts(env, n_sampled):
-    """The expert on the eval placements then `n_sampled` sampled ones (key 7), in one batch
-    (one compile): (placements, states, actions)."""
+    """The expert on the eval placements, `n_sampled` sampled ones (key 7) and the demo
+    placements, in one batch (one compile, where `collect_demos` would be another):
+    ((placements, states, actions) of the eval and sampled ones, the demos)."""
     placements = jnp.concatenate([jnp.asarray(env.eval_placements),
-                                  env.sample_placements(jax.random.PRNGKey(7), n_sampled)])
+                                  env.sample_placements(jax.random.PRNGKey(7), n_sampled),
+                                  jnp.asarray(env.demo_placements)])
     states, actions = jax.jit(jax.vmap(lambda p: env.rollout(env.expert_action, p)))(placements)
-    return placements, states, actions
+    n = len(env.eval_placements) + n_sampled
+    demos = Demos(pixels=np.asarray(states.obs[n:]), actions=np.asarray(actions[n:], np.float32),
+                  placements=np.asarray(env.demo_placements, np.float32),
+                  success=np.asarray(states.success[n:, -1]), task=env.name)
+    return jax.tree.map(lambda x: x[:n], (placements, states, actions)), demos
 
 
 def replay_policy(env, demos, wanted=None):
@@ -56,14 +62,14 @@ def replay_policy(env, demos, wanted=None):
     return jax.jit(jax.vmap(run, in_axes=(0, None)))
 
 
-def start_pose_replays(env, n_sampled=40):
-    """The Stretch tasks' replayed demo without and with the oracle offset, on the eval start
+def start_pose_replays(env, demos, n_sampled=40):
+    """The Stretch tasks' replayed `demos` without and with the oracle offset, on the eval start
     poses then `n_sampled` sampled ones (key 11): success arrays (open_loop, oracle).  The
     servo targets start at the start pose, so the oracle steers their offset from the
     demo's onto the demo's own start pose: the commanded path is the demo's."""
     axes = np.asarray(env.task.placement_axes)
     wanted = lambda p, q, t: jnp.zeros(env.action_size).at[axes].set(q)
-    replay = replay_policy(env, collect_demos(env), wanted)
+    replay = replay_policy(env, demos, wanted)
     both = jnp.concatenate([jnp.asarray(env.eval_placements), env.sample_placements(jax.random.PRNGKey(11), n_sampled)])
     return np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
 

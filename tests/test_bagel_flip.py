@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import envs
-from envs.demos import Demos, collect_demos, load_demos, save_demos
+from envs.demos import Demos, load_demos, save_demos
 from envs.tasks import bagel_flip as bf
 from tests.calibration import c_replay, expert_rollouts, renderer_agreement, replay_policy
 
@@ -20,14 +20,19 @@ def bagel_env():
 
 
 @pytest.fixture(scope="module")
-def expert_runs(bagel_env):
-    """The expert on the eval placements then 20 sampled ones."""
+def expert_batch(bagel_env):
+    """The expert on the eval placements, 20 sampled ones and the demos' (one program)."""
     return expert_rollouts(bagel_env, 20)
 
 
 @pytest.fixture(scope="module")
-def bagel_demos(bagel_env):
-    return collect_demos(bagel_env)
+def expert_runs(expert_batch):
+    return expert_batch[0]
+
+
+@pytest.fixture(scope="module")
+def bagel_demos(expert_batch):
+    return expert_batch[1]
 
 
 def test_task_facts(bagel_env):

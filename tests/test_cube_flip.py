@@ -11,7 +11,6 @@ import numpy as np
 import pytest
 
 import envs
-from envs.demos import collect_demos
 from envs.tasks import cube_flip as cf
 from envs.tasks import hand
 from tests.calibration import (assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
@@ -24,14 +23,19 @@ def cube_env():
 
 
 @pytest.fixture(scope="module")
-def expert_runs(cube_env):
-    """The expert on the eval placements then 20 sampled ones."""
+def expert_batch(cube_env):
+    """The expert on the eval placements, 20 sampled ones and the demos' (one program)."""
     return expert_rollouts(cube_env, 20)
 
 
 @pytest.fixture(scope="module")
-def cube_demos(cube_env):
-    return collect_demos(cube_env)
+def expert_runs(expert_batch):
+    return expert_batch[0]
+
+
+@pytest.fixture(scope="module")
+def cube_demos(expert_batch):
+    return expert_batch[1]
 
 
 def test_task_facts(cube_env):

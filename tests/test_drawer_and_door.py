@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 import envs
-from envs.demos import collect_demos
 from envs.tasks import door_open, drawer_open, stretch
 from tests.calibration import (assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
                                renderer_agreement, start_pose_replays)
@@ -30,9 +29,14 @@ def env(request):
 
 
 @pytest.fixture(scope="module")
-def expert_runs(env):
-    """The expert on the eval start poses then 30 sampled ones."""
+def expert_batch(env):
+    """The expert on the eval start poses, 30 sampled ones and the demo's (one program)."""
     return expert_rollouts(env, 30)
+
+
+@pytest.fixture(scope="module")
+def expert_runs(expert_batch):
+    return expert_batch[0]
 
 
 def test_task_facts(env):
@@ -56,17 +60,17 @@ def test_start_pose_moves_the_robot_not_the_world(env):
     assert float(s.data.qpos[OPENS]) == 0.0 and not bool(s.success)
 
 
-def test_expert_succeeds_everywhere(env, expert_runs):
-    _, states, actions = expert_runs
+def test_expert_succeeds_everywhere(env, expert_batch):
+    (_, states, actions), demos = expert_batch
     assert bool(states.success[:, -1].all())
     assert float(jnp.abs(actions).max()) <= 1.0
     # the bar rides in the hooks all the way: what opens follows the pull
     assert float(states.data.qpos[:, -1, OPENS].min()) > TASKS[env.task.name][3]
-    assert collect_demos(env).success.all()
+    assert demos.success.all()
 
 
-def test_open_loop_misses_and_the_oracle_offset_fixes_it(env):
-    open_loop, oracle = start_pose_replays(env)
+def test_open_loop_misses_and_the_oracle_offset_fixes_it(env, expert_batch):
+    open_loop, oracle = start_pose_replays(env, expert_batch[1])
     # the replay's hooks catch the bar within its tolerance of the demo's start pose, about
     # a third of the region (the paper's drawer and door: 0.2)
     assert open_loop[:10].mean() <= 0.3 and open_loop[10:].mean() <= 0.5

@@ -20,9 +20,14 @@ def key_env():
 
 
 @pytest.fixture(scope="module")
-def expert_runs(key_env):
-    """The expert on the eval placements then 30 sampled ones."""
+def expert_batch(key_env):
+    """The expert on the eval placements, 30 sampled ones and the demo's (one program)."""
     return expert_rollouts(key_env, 30)
+
+
+@pytest.fixture(scope="module")
+def expert_runs(expert_batch):
+    return expert_batch[0]
 
 
 def test_task_facts(key_env):
@@ -49,15 +54,15 @@ def test_validation_placements_are_as_far_from_the_validation_demo_as_eval_from_
     assert collect_demos(key_env, key_env.task.validation_demo_placements).success.all()
 
 
-def test_expert_succeeds_everywhere(key_env, expert_runs):
-    _, states, actions = expert_runs
+def test_expert_succeeds_everywhere(expert_batch):
+    (_, states, actions), demos = expert_batch
     assert bool(states.success[:, -1].all())
     assert float(jnp.abs(actions).max()) <= 1.0
-    assert collect_demos(key_env).success.all()
+    assert demos.success.all()
 
 
-def test_open_loop_misses_and_the_oracle_offset_fixes_it(key_env):
-    demos = collect_demos(key_env)
+def test_open_loop_misses_and_the_oracle_offset_fixes_it(key_env, expert_batch):
+    demos = expert_batch[1]
     sampled = key_env.sample_placements(jax.random.PRNGKey(11), 40)
     eval_p = jnp.asarray(key_env.eval_placements)
     replay = replay_policy(key_env, demos)

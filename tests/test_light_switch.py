@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 import envs
-from envs.demos import collect_demos
 from envs.tasks import light_switch as ls
 from envs.tasks import stretch
 from tests.calibration import (assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
@@ -23,9 +22,14 @@ def switch_env():
 
 
 @pytest.fixture(scope="module")
-def expert_runs(switch_env):
-    """The expert on the eval start poses then 30 sampled ones."""
+def expert_batch(switch_env):
+    """The expert on the eval start poses, 30 sampled ones and the demo's (one program)."""
     return expert_rollouts(switch_env, 30)
+
+
+@pytest.fixture(scope="module")
+def expert_runs(expert_batch):
+    return expert_batch[0]
 
 
 def test_task_facts(switch_env):
@@ -52,15 +56,15 @@ def test_start_pose_moves_the_robot_not_the_world(switch_env):
     assert float(ls.rocker_angle(s.data)) == pytest.approx(ls.ON_ANGLE) and not bool(s.success)
 
 
-def test_expert_succeeds_everywhere(switch_env, expert_runs):
-    _, states, actions = expert_runs
+def test_expert_succeeds_everywhere(expert_batch):
+    (_, states, actions), demos = expert_batch
     assert bool(states.success[:, -1].all())
     assert float(jnp.abs(actions).max()) <= 1.0
-    assert collect_demos(switch_env).success.all()
+    assert demos.success.all()
 
 
-def test_open_loop_misses_and_the_oracle_offset_fixes_it(switch_env):
-    open_loop, oracle = start_pose_replays(switch_env)
+def test_open_loop_misses_and_the_oracle_offset_fixes_it(switch_env, expert_batch):
+    open_loop, oracle = start_pose_replays(switch_env, expert_batch[1])
     # over the whole region the replay presses the upper half where the lift is within its
     # tolerance of the demo's, about a third of it (the paper's switch: 0.2)
     assert open_loop[:10].mean() <= 0.3 and open_loop[10:].mean() <= 0.5
