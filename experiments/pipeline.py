@@ -4,6 +4,7 @@ from __future__ import annotations
 import concurrent.futures
 import csv
 import dataclasses
+import gc
 import hashlib
 import json
 import os
@@ -63,6 +64,28 @@ def compiled(key: str, tag: str, fn, *args):
         entry = jax.jit(fn).lower(*args).compile()
     _COMPILED[full] = entry
     return entry
+
+
+def forget_compiled() -> None:
+    """Drop the programs `compiled` keeps and JAX's own caches, freeing their machine code.
+    A process that compiles many runs' programs (the tables' matrix) otherwise reaches the
+    kernel's limit on memory maps (vm.max_map_count, 65530 by default), where LLVM fails
+    to allocate and the process crashes."""
+    _COMPILED.clear()
+    jax.clear_caches()
+    gc.collect()
+
+
+def memory_maps_near_limit(fraction: float = 0.4) -> bool:
+    """Whether this process holds more than `fraction` of the kernel's limit on memory maps
+    (False where /proc does not tell)."""
+    try:
+        with open("/proc/sys/vm/max_map_count") as f:
+            limit = int(f.read())
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f) > fraction * limit
+    except (OSError, ValueError):
+        return False
 
 
 def compile_ahead(jobs) -> None:

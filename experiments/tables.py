@@ -264,8 +264,11 @@ def keep(cell: Cell) -> None:
 
 
 def run_cell(cell: Cell, state: str) -> None:
-    """Run or resume one cell in this process (compiled programs stay for the next)."""
-    from experiments import run
+    """Run or resume one cell in this process (compiled programs stay for the next, until
+    the process holds so many that the kernel's limit on memory maps nears)."""
+    from experiments import pipeline, run
+    if pipeline.memory_maps_near_limit():
+        pipeline.forget_compiled()
     flag = {"partial": ["--resume"], "stale": ["--overwrite"]}.get(state, ["--overwrite"])
     run.main(list(cell.argv) + ["--out", cell.out] + flag)
 

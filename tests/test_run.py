@@ -169,6 +169,38 @@ def test_a_finished_phase_keeps_its_line_and_no_residue(capsys, monkeypatch):
     assert capsys.readouterr().err.strip() == "x" * 100
 
 
+def test_forgetting_the_compiled_programs_frees_their_memory_maps(monkeypatch):
+    """The tables' matrix compiles every cell's programs in one process; past the kernel's
+    limit on memory maps LLVM cannot allocate and the process crashes. `forget_compiled`
+    drops them (their maps go), and `run_cell` calls it when the limit nears."""
+    import jax.numpy as jnp
+    from experiments import pipeline, run, tables
+
+    def maps():
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+
+    if not os.path.exists("/proc/self/maps"):
+        pytest.skip("no /proc here")
+    # the other tests' programs stay (and JAX's caches, which these programs are not in)
+    monkeypatch.setattr(pipeline, "_COMPILED", {})
+    monkeypatch.setattr(pipeline.jax, "clear_caches", lambda: None)
+    for i in range(40):
+        pipeline.compiled("maps-test", f"program {i}", lambda x, i=i: jnp.sin(x * i) @ x + i, jnp.ones((32, 32)))
+    before = maps()
+    pipeline.forget_compiled()
+    assert not pipeline._COMPILED and maps() < before - 100
+    assert pipeline.memory_maps_near_limit(0.0) and not pipeline.memory_maps_near_limit(1.0)
+    calls = []
+    monkeypatch.setattr(pipeline, "forget_compiled", lambda: calls.append("forgot"))
+    monkeypatch.setattr(run, "main", lambda argv: calls.append("ran"))
+    cell = SimpleNamespace(argv=(), out="unused")
+    for near in (False, True):
+        monkeypatch.setattr(pipeline, "memory_maps_near_limit", lambda near=near: near)
+        tables.run_cell(cell, "todo")
+    assert calls == ["ran", "forgot", "ran"]
+
+
 def test_a_cli_run_prints_only_the_projects_lines(full_run, tmp_path, cache):
     """`python -m experiments.run` in a fresh process: every line on stdout and stderr, split
     at \\r and \\n, is one of the project's; no Warp, absl or XLA lines. TINY's config, so
