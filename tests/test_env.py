@@ -13,8 +13,8 @@ from tests.calibration import c_replay, expert_rollouts, replay_policy
 
 @pytest.fixture(scope="module")
 def expert_runs(peg_env):
-    """The expert on the eval placements then 50 sampled ones."""
-    return expert_rollouts(peg_env, 50)
+    """The expert on the eval placements then 50 sampled ones (peg_demos are the session's)."""
+    return expert_rollouts(peg_env, 50)[0]
 
 
 def test_expert_succeeds_everywhere(expert_runs, peg_demos):
