@@ -27,6 +27,11 @@ def collect_demos(env: Env, placements=None) -> Demos:
     placements = env.demo_placements if placements is None else env.validate_placements(placements)
     roll = jax.jit(jax.vmap(lambda p: env.rollout(env.expert_action, p)))
     states, actions = roll(jnp.asarray(placements))
+    return demos_from_rollouts(env, placements, states, actions)
+
+
+def demos_from_rollouts(env: Env, placements, states, actions) -> Demos:
+    """Demos from a batch of the expert's rollouts (`env.rollout`'s states and actions) at `placements`."""
     return Demos(pixels=np.asarray(states.obs), actions=np.asarray(actions, np.float32),
                  placements=np.asarray(placements, np.float32), success=np.asarray(states.success[:, -1]),
                  task=env.name)

@@ -76,16 +76,25 @@ def forget_compiled() -> None:
     gc.collect()
 
 
+def memory_map_count() -> int | None:
+    """How many memory maps this process holds (None where /proc does not tell)."""
+    try:
+        with open("/proc/self/maps") as f:
+            return sum(1 for _ in f)
+    except OSError:
+        return None
+
+
 def memory_maps_near_limit(fraction: float = 0.4) -> bool:
     """Whether this process holds more than `fraction` of the kernel's limit on memory maps
     (False where /proc does not tell)."""
     try:
         with open("/proc/sys/vm/max_map_count") as f:
             limit = int(f.read())
-        with open("/proc/self/maps") as f:
-            return sum(1 for _ in f) > fraction * limit
     except (OSError, ValueError):
         return False
+    count = memory_map_count()
+    return count is not None and count > fraction * limit
 
 
 def compile_ahead(jobs) -> None:

@@ -12,7 +12,7 @@ from mujoco import mjx
 
 import envs
 from envs import render as R
-from envs.demos import Demos
+from envs.demos import demos_from_rollouts
 from envs.tasks import hand
 
 OFFSET_SCALE = 0.2  # the residual's reach used by FISH (the authors' offset scale)
@@ -27,10 +27,8 @@ def expert_rollouts(env, n_sampled):
                                   jnp.asarray(env.demo_placements)])
     states, actions = jax.jit(jax.vmap(lambda p: env.rollout(env.expert_action, p)))(placements)
     n = len(env.eval_placements) + n_sampled
-    demos = Demos(pixels=np.asarray(states.obs[n:]), actions=np.asarray(actions[n:], np.float32),
-                  placements=np.asarray(env.demo_placements, np.float32),
-                  success=np.asarray(states.success[n:, -1]), task=env.name)
-    return jax.tree.map(lambda x: x[:n], (placements, states, actions)), demos
+    runs = (placements, states, actions)
+    return jax.tree.map(lambda x: x[:n], runs), demos_from_rollouts(env, *jax.tree.map(lambda x: x[n:], runs))
 
 
 def replay_policy(env, demos, wanted=None):

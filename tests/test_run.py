@@ -176,20 +176,16 @@ def test_forgetting_the_compiled_programs_frees_their_memory_maps(monkeypatch):
     import jax.numpy as jnp
     from experiments import pipeline, run, tables
 
-    def maps():
-        with open("/proc/self/maps") as f:
-            return sum(1 for _ in f)
-
-    if not os.path.exists("/proc/self/maps"):
+    if pipeline.memory_map_count() is None:
         pytest.skip("no /proc here")
     # the other tests' programs stay (and JAX's caches, which these programs are not in)
     monkeypatch.setattr(pipeline, "_COMPILED", {})
     monkeypatch.setattr(pipeline.jax, "clear_caches", lambda: None)
     for i in range(40):
         pipeline.compiled("maps-test", f"program {i}", lambda x, i=i: jnp.sin(x * i) @ x + i, jnp.ones((32, 32)))
-    before = maps()
+    before = pipeline.memory_map_count()
     pipeline.forget_compiled()
-    assert not pipeline._COMPILED and maps() < before - 100
+    assert not pipeline._COMPILED and pipeline.memory_map_count() < before - 100
     assert pipeline.memory_maps_near_limit(0.0) and not pipeline.memory_maps_near_limit(1.0)
     calls = []
     monkeypatch.setattr(pipeline, "forget_compiled", lambda: calls.append("forgot"))
