@@ -390,12 +390,15 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
                       (0, None) if state_obs else 0)
     rounds_of = lambda n: over_seeds(lambda c, x, start: jax.vmap(lambda c, x: program.rounds(c, x, n, start))(c, x),
                                      mesh, (0, 0, None))
-    placements = env.eval_placements if eval_placements is None else eval_placements
+    # An argument of the evaluation, not a constant: another set of the same size (a
+    # resume's --eval-placements) runs the compiled program again.
+    placements = np.asarray(env.eval_placements if eval_placements is None else eval_placements, np.float32)
     online = cfg.method in ONLINE_METHODS  # the evaluation reads the learned actor
     reward_name = "discriminator" if cfg.method == "rdac" else cfg.reward
-    final_eval = over_seeds(jax.vmap(lambda c, a: program.evaluate(c, a, jnp.asarray(placements), not state_obs),
-                                     in_axes=(0, 0 if online else None)), mesh, (0, 0 if online else None))
-    eval_tag = "final_eval" + hashlib.sha1(np.asarray(placements, np.float32).tobytes()).hexdigest()
+    final_eval = over_seeds(jax.vmap(lambda c, a, p: program.evaluate(c, a, p, not state_obs),
+                                     in_axes=(0, 0 if online else None, None)), mesh,
+                            (0, 0 if online else None, None))
+    eval_tag = "final_eval"
     if args.method != "reward-check" and not resuming:
         # The online programs compile beside the reward check (a resumed carry is compiled
         # for as loaded, below).
@@ -404,7 +407,8 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
         chunks = {min(args.chunk, cfg.rounds), cfg.rounds % args.chunk} - {0}
         compile_ahead([(key, "init", init, (k_rl, bc_params))]
                       + [(key, f"rounds{n}", rounds_of(n), (carry_like, ctx_like, jnp.int32(0))) for n in sorted(chunks)]
-                      + [(key, eval_tag, final_eval, (ctx_like, acting_params(carry_like.agent) if online else None))])
+                      + [(key, eval_tag, final_eval, (ctx_like, acting_params(carry_like.agent) if online else None,
+                                                      placements))])
 
     rc_summary = {"pairwise_accuracy_mean": None, "spearman_mean": None}
     rc_path = os.path.join(out, "reward_check.json")
@@ -476,7 +480,7 @@ def run_experiment(args, env, demos, eval_placements, mesh=None):
     # Final deterministic evaluation, all placements in parallel, every seed.
     t0 = time.time()
     actor = acting_params(carry.agent) if online else None
-    ev = unpad(compiled(key, eval_tag, final_eval, ctx, actor)(ctx, actor))
+    ev = unpad(compiled(key, eval_tag, final_eval, ctx, actor, placements)(ctx, actor, placements))
     timing["final_eval"] = time.time() - t0
     timing["total"] = time.time() - t_start
     per_seed = ev["success"].mean(1)

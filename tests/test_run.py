@@ -103,13 +103,23 @@ def test_resume_after_updates_equals_uninterrupted(full_run, tmp_path, cache, mo
             np.testing.assert_array_equal(np.asarray(y), np.asarray(x), err_msg=name)
 
 
-def test_eval_placements_file(full_run, tmp_path, cache):
+def test_eval_placements_file(full_run, tmp_path, cache, peg_env):
+    """Another set of placements, as many as the fixed set's: the run's compiled evaluation
+    runs them (the placements are its argument), and their metrics go beside the fixed set's."""
+    import jax
+    from experiments import pipeline
     out, _ = full_run
     p = tmp_path / "fresh.npy"
-    np.save(p, np.array([[0.01, 0.02], [-0.05, 0.06], [0.07, -0.07]], np.float32))
+    fresh = np.asarray(peg_env.sample_placements(jax.random.PRNGKey(5), len(peg_env.eval_placements)))
+    np.save(p, fresh)
+    evaluations = lambda: [k for k in pipeline._COMPILED if k[1] == "final_eval"]
+    before = evaluations()
     res = main(TINY + ["--out", out, "--cache-dir", cache, "--resume", "--eval-placements", str(p)])
-    assert res["n_placements"] == 3
+    assert evaluations() == before  # not compiled again
+    assert res["n_placements"] == len(fresh) and res["eval_placements"].endswith("fresh.npy")
     assert os.path.exists(os.path.join(out, "metrics_fresh.json"))
+    with open(os.path.join(out, "metrics_fresh.csv")) as f:
+        assert f.readline().strip().split(",") == ["seed", "success"] + [f"placement_{i}" for i in range(len(fresh))]
 
 
 def test_resume_from_demos_with_other_bytes_reads_the_runs_own_encoders(full_run, tmp_path, cache, monkeypatch,
