@@ -112,7 +112,7 @@ def test_eval_placements_file(full_run, tmp_path, cache, peg_env):
     p = tmp_path / "fresh.npy"
     fresh = np.asarray(peg_env.sample_placements(jax.random.PRNGKey(5), len(peg_env.eval_placements)))
     np.save(p, fresh)
-    evaluations = lambda: [k for k in pipeline._COMPILED if k[1] == "final_eval"]
+    evaluations = lambda: [k for k in pipeline._COMPILED if k[1].startswith("final_eval")]
     before = evaluations()
     res = main(TINY + ["--out", out, "--cache-dir", cache, "--resume", "--eval-placements", str(p)])
     assert evaluations() == before  # not compiled again
