@@ -56,27 +56,33 @@ def test_pad_seeds_repeats_the_last_seed_and_over_seeds_checks_the_count():
         sharding.over_seeds(lambda x, s: x, mesh, (0,))(tree["a"], 1.0)
 
 
-_TWO_DEVICES = r"""
-import os, sys
-sys.path.insert(0, sys.argv[1])
-from experiments.devices import configure
-mesh = configure(2)
+# A per-seed program with a scan and a cond, N seeds over the mesh (padded), each seed's
+# result against the seed run alone; the scripts below set `mesh` and N first.
+_EACH_SEED_AS_ALONE = r"""
 import jax, jax.numpy as jnp, numpy as np
 from fish_jax import sharding
-assert mesh.size == 2 and len(jax.devices()) == 2
-# a per-seed program with a scan and a cond, 5 seeds over 2 devices (padded to 6)
 def one(k):
     def body(c, x):
         c = jax.lax.cond(x > 0.5, lambda c: c * 1.01 + x, lambda c: c / 3.0, c)
         return c, c.sum()
     return jax.lax.scan(body, jnp.ones(4), jax.random.uniform(k, (50,)))
-keys = jax.random.split(jax.random.PRNGKey(0), 5)
+keys = jax.random.split(jax.random.PRNGKey(0), N)
 alone = [jax.jit(one)(k) for k in keys]
-padded = sharding.pad_seeds(keys, sharding.padded_count(5, mesh))
+padded = sharding.pad_seeds(keys, sharding.padded_count(N, mesh))
 out = sharding.to_host(jax.jit(sharding.over_seeds(jax.vmap(one), mesh))(sharding.put_seeds(padded, mesh)))
 for i, a in enumerate(alone):
     for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(out)):
         assert np.array_equal(np.asarray(x), y[i]), i
+"""
+
+_TWO_DEVICES = r"""
+import sys
+sys.path.insert(0, sys.argv[1])
+from experiments.devices import configure
+mesh, N = configure(2), 5  # 5 seeds over 2 devices (padded to 6)
+import jax
+assert mesh.size == 2 and len(jax.devices()) == 2
+""" + _EACH_SEED_AS_ALONE + r"""
 print("ok", out[1].shape[0])
 """
 
@@ -104,6 +110,37 @@ def test_devices_beyond_the_cores_and_an_unreachable_coordinator_fail_in_one_lin
     assert not out.exists()
 
 
+_TWO_PROCESSES = r"""
+import sys
+sys.path.insert(0, sys.argv[1])
+from experiments.devices import barrier, configure, is_primary
+mesh = configure(1, coordinator=sys.argv[2], num_processes=2, process_id=int(sys.argv[3]))
+N = 3  # over 2 processes (padded to 4), gathered whole on each
+import jax
+assert mesh.size == 2 and jax.process_count() == 2 and len(jax.local_devices()) == 1
+""" + _EACH_SEED_AS_ALONE + r"""
+barrier("checked")
+if is_primary():
+    print("ok", out[1].shape[0])
+"""
+
+
+def test_two_processes_with_gloo_run_a_seed_batched_program_as_each_seed_alone():
+    """jax.distributed on 127.0.0.1, one host device per process, gloo collectives: the
+    seeds are padded over the two processes, gathered whole on each, and equal each seed
+    run alone; only process 0 is primary. (The CLI over two processes is the slow test
+    below: three runs' compiles.)"""
+    port = _free_port()
+    procs = [subprocess.Popen([sys.executable, "-c", _TWO_PROCESSES, ROOT, f"127.0.0.1:{port}", str(i)],
+                              env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+             for i in range(2)]
+    outs = [p.communicate(timeout=300) for p in procs]
+    for p, (o, e) in zip(procs, outs):
+        assert p.returncode == 0, e[-3000:]
+    printed = [[l for l in o.splitlines() if not l.startswith("[Gloo]")] for o, _ in outs]  # gloo's own lines
+    assert printed == [["ok 4"], []]
+
+
 def _metrics(out):
     with open(os.path.join(out, "metrics.json")) as f:
         m = json.load(f)
@@ -112,6 +149,7 @@ def _metrics(out):
     return {k: m[k] for k in ("success_per_seed", "success_per_placement")}, h
 
 
+@pytest.mark.slow
 def test_two_processes_with_gloo_give_the_single_process_metrics(tmp_path):
     """Three seeds over two processes of one host device each (jax.distributed on
     127.0.0.1, gloo collectives), against one process on one device: the same final
