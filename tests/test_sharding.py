@@ -128,8 +128,8 @@ if is_primary():
 def test_two_processes_with_gloo_run_a_seed_batched_program_as_each_seed_alone():
     """jax.distributed on 127.0.0.1, one host device per process, gloo collectives: the
     seeds are padded over the two processes, gathered whole on each, and equal each seed
-    run alone; only process 0 is primary. (The CLI over two processes is the slow test
-    below: three runs' compiles.)"""
+    run alone; only process 0 is primary. (The CLI over two processes, below, checks a
+    whole run; this one localises a failure of the mechanism in seconds.)"""
     port = _free_port()
     procs = [subprocess.Popen([sys.executable, "-c", _TWO_PROCESSES, ROOT, f"127.0.0.1:{port}", str(i)],
                               env=_env(), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
@@ -149,7 +149,6 @@ def _metrics(out):
     return {k: m[k] for k in ("success_per_seed", "success_per_placement")}, h
 
 
-@pytest.mark.slow
 def test_two_processes_with_gloo_give_the_single_process_metrics(tmp_path):
     """Three seeds over two processes of one host device each (jax.distributed on
     127.0.0.1, gloo collectives), against one process on one device: the same final
