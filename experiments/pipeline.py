@@ -233,7 +233,8 @@ def run_encoders(phase1_checkpoint: str, program, k_bc):
 
 def config_record(args, cfg: TrainConfig, demos, demos_source: str) -> dict:
     """The run's config as its config.json records it: what `config_differences` compares
-    (`demos_source`: `common.demos_source`)."""
+    (`demos_source`: `common.demos_source`; `demos` None for a record that only reads
+    finished runs, which are judged by their demos' source)."""
     rec = {k: v for k, v in dataclasses.asdict(cfg).items() if k != "ddpg"}
     # DDPG's settings as the run reads them: all for online rounds, the residual's reach for
     # the reward check alone, none for a base's evaluation
@@ -242,7 +243,7 @@ def config_record(args, cfg: TrainConfig, demos, demos_source: str) -> dict:
     else:
         rec["ddpg"] = {"offset_scale": cfg.ddpg.offset_scale} if args.method == "reward-check" else {}
     rec.update(task=args.task, method=args.method, recipe=args.recipe, seeds=args.seed_list,
-               demos=common.demos_digest(demos), demos_source=demos_source, rounds=cfg.rounds)
+               demos=None if demos is None else common.demos_digest(demos), demos_source=demos_source, rounds=cfg.rounds)
     return json.loads(json.dumps(rec, default=float))
 
 

@@ -21,6 +21,8 @@ Writes TABLES.md, tables.csv (one line per cell, with its per-seed success) and 
 chart per table into `--out`: each cell the mean success over seeds with its 95%
 bootstrap interval and the paper's number beside it; per row, the mean and interquartile
 mean over tasks x seeds with stratified-bootstrap intervals (experiments.stats).
+`--tables`, `--tasks` and `--methods` choose what runs; the tables written show every
+finished cell of every table and task all the same (`--quick`: its part alone).
 """
 from __future__ import annotations
 
@@ -157,16 +159,19 @@ def _run_argv(row: Row, task: str, seeds: str, cache_dir: str, quick: bool, devi
 
 
 def plan(tables, tasks, seeds: str, runs_dir: str, cache_dir: str, quick: bool = False, devices=None,
-         methods=None, kept_dir=None):
+         methods=None, kept_dir=None, read_only=()):
     """The cells of `tables` (keys of TABLES) on `tasks`, as {(table, row label, task): Cell or
     None for a row that cannot run or whose method is not in `methods` (None: all)}; cells
-    with equal configs share the first one's folder.  A finished cell's results are kept
-    under `kept_dir` (None: not kept) at the same relative path as its run folder."""
+    with equal configs share one folder, the first one's in the order of every table
+    (whichever tables are asked for).  A finished cell's results are kept under `kept_dir`
+    (None: not kept) at the same relative path as its run folder.  The cells of the tasks in
+    `read_only` are for reading finished runs only: their demos are neither loaded nor made
+    (a finished cell is judged by its demos' source, which the scene defines)."""
     import envs
     from experiments import common, run
     from experiments.pipeline import build_config, config_record
     cells, by_record, made = {}, {}, {}
-    for key in tables:
+    for key in TABLES:  # every table, so that a cell's folder does not hang on the selection
         table = TABLES[key]
         for task in table_tasks(table, tasks):
             for row in table.rows:
@@ -175,7 +180,7 @@ def plan(tables, tasks, seeds: str, runs_dir: str, cache_dir: str, quick: bool =
                     continue
                 if task not in made:  # the env and its demos, once per task
                     env = envs.make(task)
-                    made[task] = env, common.get_demos(env, None, cache_dir)
+                    made[task] = env, None if task in read_only else common.get_demos(env, None, cache_dir)
                 env, demos = made[task]
                 row = row._replace(overrides=_same_guidance_as_guided(row.overrides, env))
                 argv = _run_argv(row, task, seeds, cache_dir, quick, devices)
@@ -186,7 +191,7 @@ def plan(tables, tasks, seeds: str, runs_dir: str, cache_dir: str, quick: bool =
                 out = by_record.setdefault(json.dumps(record, sort_keys=True), out)
                 kept = None if kept_dir is None else os.path.join(kept_dir, os.path.relpath(out, runs_dir))
                 cells[(key, row.label, task)] = Cell(key, row, task, tuple(argv), out, record, kept)
-    return cells
+    return {k: c for k, c in cells.items() if k[0] in tables}
 
 
 KEPT_FILES = ("config.json", "metrics.json")  # what a finished cell is
@@ -390,6 +395,21 @@ def _commit() -> str:
         return "unknown"
 
 
+def _with_the_rest(cells, keys, tasks, methods, seeds, args, cache_dir) -> dict:
+    """`cells` and beside them every other cell of every table and task, for the tables to
+    show every finished cell whatever part of the matrix ran (a part does not overwrite the
+    rest); the others are read only (no demos made)."""
+    import envs
+    if list(keys) == list(TABLES) and tasks == tuple(envs.TASKS) and methods is None:
+        return cells
+    shown = plan(list(TABLES), tuple(envs.TASKS), seeds, args.runs, cache_dir, False, args.devices,
+                 kept_dir=os.path.join(args.out, "cells"), read_only=tuple(envs.TASKS))
+    for key, c in cells.items():  # the selection's (an ablation on peg-in-cup, where its tasks were left out)
+        if c is not None or key not in shown:
+            shown[key] = c
+    return shown
+
+
 def main(argv=None) -> dict:
     p = argparse.ArgumentParser(prog="python -m experiments.tables", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -478,12 +498,13 @@ def main(argv=None) -> dict:
     for c, state in todo.values():  # cells finished by an earlier call (those run above are kept)
         if state == "done":
             keep(c)
-    finished = {out for out, (c, _) in todo.items() if cell_state(c)[0] == "done"}  # --no-run: the others stay out
-    results = {k: read_cell(c) for k, c in cells.items() if c is not None and c.out in finished}
-    summary = summarize(cells, results)
+    shown = cells if args.quick else _with_the_rest(cells, keys, tasks, methods, seeds, args, cache_dir)
+    done = {c.out for c in shown.values() if c is not None and cell_state(c)[0] == "done"}  # the others: not run
+    results = {k: read_cell(c) for k, c in shown.items() if c is not None and c.out in done}
+    summary = summarize(shown, results)
     os.makedirs(args.out, exist_ok=True)
     n_seeds = len(next(iter(results.values()))["per_seed"]) if results else 0
-    cell_seconds = {cells[k].out: r["seconds"] or 0 for k, r in results.items()}  # a shared run once
+    cell_seconds = {shown[k].out: r["seconds"] or 0 for k, r in results.items()}  # a shared run once
     command = " ".join(["python -m experiments.tables"] + list(argv if argv is not None else sys.argv[1:]))
     header = (f"Made by `{command}`"
               f" on {datetime.date.today().isoformat()}, commit {_commit()}, {common.machine().get('cpu', '')}."

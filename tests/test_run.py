@@ -682,6 +682,33 @@ def test_tables_list_every_cell_and_bad_flags(tmp_path, cache, capsys):
         assert msg in capsys.readouterr().err
 
 
+def test_tables_on_a_part_of_the_matrix_share_folders_and_show_every_finished_cell(tmp_path, cache):
+    """A part of the matrix (--tables, --tasks) reads a row equal to another table's from
+    that row's folder (the base table's open-loop row is FISH), and the tables it writes
+    show every finished cell, not only the part's: here a kept FISH cell of another task
+    (its config record from the plan, its metrics made up), planned without its demos."""
+    from experiments import tables
+    runs, out = str(tmp_path / "runs"), str(tmp_path / "out")
+    base = tables.plan(["base"], ("peg_in_cup",), "5", runs, cache)
+    assert base[("base", "open-loop", "peg_in_cup")].out == os.path.join(runs, "peg_in_cup", "fish")
+    other = tables.plan(["methods"], ("key_insertion",), "5", runs, cache, kept_dir=os.path.join(out, "cells"),
+                        read_only=("key_insertion",))
+    kept = other[("methods", "FISH", "key_insertion")].kept
+    os.makedirs(kept)
+    with open(os.path.join(kept, "config.json"), "w") as f:
+        json.dump(other[("methods", "FISH", "key_insertion")].record, f)
+    with open(os.path.join(kept, "metrics.json"), "w") as f:
+        json.dump({"success_per_seed": [1.0, 0.5, 1.0, 1.0, 1.0], "success_mean": 0.9, "success_ci95": [0.7, 1.0],
+                   "seeds": [0, 1, 2, 3, 4]}, f)
+    summary = tables.main(["--no-run", "--tables", "methods", "--tasks", "peg_in_cup", "--methods", "openloop",
+                           "--runs", runs, "--out", out, "--cache-dir", cache])
+    assert list(summary) == list(tables.TABLES)
+    fish = {r["label"]: r for r in summary["methods"]["rows"]}["FISH"]["cells"]
+    assert fish["key_insertion"]["mean"] == 0.9 and fish["peg_in_cup"] is None
+    line = [l for l in open(os.path.join(out, "TABLES.md")).read().splitlines() if l.startswith("| FISH |")][0]
+    assert "0.90" in line and "not run [1.0]" in line
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("method", ["rot", "rdac", "irl"])
 def test_the_baselines_run_end_to_end(tmp_path, cache, method):
