@@ -633,6 +633,39 @@ def test_tables_quick_reads_finished_cells_and_reruns_a_stale_one(full_run, tmp_
         assert f"{expected}, {2 - int(expected[0])} not finished" in capsys.readouterr().err
 
 
+def test_tables_interrupted_in_a_cell_go_on_from_it_to_the_uninterrupted_table(full_run, tmp_path, cache, capsys,
+                                                                               monkeypatch):
+    """The matrix stopped by Ctrl-C inside its second cell (FISH, after its first round's
+    checkpoint): it exits 130 keeping the finished cell, and the same command runs only the
+    rest, resuming FISH, to FISH's uninterrupted numbers (the tiny run's: the same config)."""
+    from experiments import tables
+    out_full, res_full = full_run
+    runs, out = str(tmp_path / "runs"), str(tmp_path / "out")
+    argv = ["--quick", "--tables", "methods", "--tasks", "peg_in_cup", "--methods", "fish,openloop", "--runs", runs,
+            "--out", out, "--cache-dir", cache]
+    real_save = common.save_tree
+
+    def interrupt_at_the_first_round(path, tree, meta=None):
+        real_save(path, tree, meta)
+        if os.path.basename(path) == "latest":
+            raise KeyboardInterrupt
+
+    monkeypatch.setattr(common, "save_tree", interrupt_at_the_first_round)
+    with pytest.raises(SystemExit) as e:
+        tables.main(argv)
+    err = capsys.readouterr().err
+    assert e.value.code == 130 and f"the cell {os.path.join(runs, 'peg_in_cup', 'fish')} was interrupted" in err
+    assert os.path.exists(os.path.join(out, "cells", "peg_in_cup", "openloop", "metrics.json"))
+    assert not os.path.exists(os.path.join(runs, "peg_in_cup", "fish", "metrics.json"))
+    monkeypatch.setattr(common, "save_tree", real_save)
+    summary = tables.main(argv)
+    err = capsys.readouterr().err
+    assert "1 done, 1 to run" in err and "(resumed)" in err
+    fish = {r["label"]: r for r in summary["methods"]["rows"]}["FISH"]["cells"]["peg_in_cup"]
+    assert fish["per_seed"] == res_full["success_per_seed"]
+    assert _history(os.path.join(runs, "peg_in_cup", "fish")) == _history(out_full)
+
+
 def test_tables_report_a_corrupt_cell_by_path_and_recompute_it_only_when_asked(full_run, tmp_path, cache, capsys):
     """A finished cell's metrics.json cut short: --list and a run name the file, the run
     exits non-zero having run nothing, --no-run leaves the cell out, --recompute runs it."""
