@@ -149,7 +149,7 @@ def _metrics(out):
     return {k: m[k] for k in ("success_per_seed", "success_per_placement")}, h
 
 
-def test_two_processes_with_gloo_give_the_single_process_metrics(tmp_path):
+def test_two_processes_with_gloo_give_the_single_process_metrics(tmp_path, peg_env, peg_demos):
     """Three seeds over two processes of one host device each (jax.distributed on
     127.0.0.1, gloo collectives), against one process on one device: the same final
     metrics, exactly, and the same history (every round's returns, losses and
@@ -159,10 +159,11 @@ def test_two_processes_with_gloo_give_the_single_process_metrics(tmp_path):
     cache = str(tmp_path / "cache")
     single, multi = str(tmp_path / "single"), str(tmp_path / "multi")
     common = TINY + ["--devices", "1", "--cache-dir", cache]
-    # the demos first, so that the three processes below do not all make them
-    subprocess.run([sys.executable, "-c", "import sys; sys.path.insert(0, sys.argv[1]); import envs; "
-                    "from experiments import common; common.get_demos(envs.make('peg_in_cup'), cache_dir=sys.argv[2])",
-                    ROOT, cache], env=_env(), check=True, timeout=600)
+    # conftest's demos (this worker's other files make them too), so that the three
+    # processes below do not each make them
+    from envs.demos import save_demos
+    from experiments.common import demos_cache_path
+    save_demos(demos_cache_path(peg_env, cache), peg_demos)
     shutil.copytree(cache, str(tmp_path / "cache_single"))  # each run its own phase-1 cache
     port = _free_port()
     procs = [subprocess.Popen([sys.executable, "-m", "experiments.run", *common, "--out", single,
