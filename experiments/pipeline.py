@@ -243,7 +243,8 @@ def config_record(args, cfg: TrainConfig, demos, demos_source: str) -> dict:
     else:
         rec["ddpg"] = {"offset_scale": cfg.ddpg.offset_scale} if args.method == "reward-check" else {}
     rec.update(task=args.task, method=args.method, recipe=args.recipe, seeds=args.seed_list,
-               demos=None if demos is None else common.demos_digest(demos), demos_source=demos_source, rounds=cfg.rounds)
+               demos=None if demos is None else common.demos_digest(demos), demos_source=demos_source,
+               rounds=cfg.rounds)
     return json.loads(json.dumps(rec, default=float))
 
 
