@@ -11,7 +11,7 @@ import pytest
 import envs
 from envs.demos import Demos, load_demos, save_demos
 from envs.tasks import bagel_flip as bf
-from tests.calibration import c_replay, expert_rollouts, renderer_agreement, replay_policy
+from tests.calibration import Stepper, c_replay, expert_rollouts, renderer_agreement, replay_successes
 
 
 @pytest.fixture(scope="module")
@@ -20,9 +20,14 @@ def bagel_env():
 
 
 @pytest.fixture(scope="module")
-def expert_batch(bagel_env):
-    """The expert on the eval placements, 20 sampled ones and the demos' (one program)."""
-    return expert_rollouts(bagel_env, 20)
+def stepper(bagel_env):
+    return Stepper(bagel_env)
+
+
+@pytest.fixture(scope="module")
+def expert_batch(bagel_env, stepper):
+    """The expert on the eval placements, 20 sampled ones and the demos'."""
+    return expert_rollouts(bagel_env, 20, stepper)
 
 
 @pytest.fixture(scope="module")
@@ -72,11 +77,10 @@ def ramp_offset(placement, demo_placement, t):
     return jnp.zeros(4).at[2].set(dz)
 
 
-def test_open_loop_misses_and_the_oracle_z_offset_fixes_it(bagel_env, bagel_demos):
+def test_open_loop_misses_and_the_oracle_z_offset_fixes_it(bagel_env, bagel_demos, stepper):
     sampled = bagel_env.sample_placements(jax.random.PRNGKey(11), 30)
     both = jnp.concatenate([jnp.asarray(bagel_env.eval_placements), sampled])
-    replay = replay_policy(bagel_env, bagel_demos, ramp_offset)
-    open_loop, oracle = np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
+    open_loop, oracle = replay_successes(stepper, bagel_demos, both, ramp_offset)
     # the replay flips bagels near its demo's (and some it throws further); the bar is on the eval set
     assert open_loop[:10].mean() <= 0.3
     assert oracle[:10].all() and oracle[10:].mean() >= 0.95
@@ -133,7 +137,7 @@ def test_the_flip_shows_in_pixels(bagel_demos):
         assert _pale_pixels(pix[-1]) > 40
 
 
-def test_a_bagel_carried_on_the_blade_is_not_flipped(bagel_env):
+def test_a_bagel_carried_on_the_blade_is_not_flipped(bagel_env, stepper):
     """The blade slid under the bagel's centre and raised carries it flat: not a success."""
     p = jnp.asarray(bagel_env.eval_placements[3])
 
@@ -143,7 +147,7 @@ def test_a_bagel_carried_on_the_blade_is_not_flipped(bagel_env):
         goal = jnp.stack([x, p[1], z, 0.0])
         return jnp.clip((goal - s.data.ctrl) / jnp.asarray(bagel_env.task.step_size), -1, 1)
 
-    states, _ = jax.jit(lambda q: bagel_env.rollout(policy, q))(p)
+    states = jax.tree.map(lambda x: x[0], stepper.rollout(policy, p[None])[0])
     centre, up = np.asarray(states.data.xpos[-1, -1]), np.asarray(states.data.xmat[-1, -1][:, 2])
     assert not bool(states.success[-1])
     assert up[2] > 0.9 and centre[2] > bf.RESTING_HEIGHT  # upright, off the pan

@@ -13,8 +13,8 @@ import pytest
 import envs
 from envs.tasks import bill_pick as bp
 from envs.tasks import hand
-from tests.calibration import (assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
-                               renderer_agreement, replay_policy)
+from tests.calibration import (Stepper, assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
+                               renderer_agreement, replay_successes)
 
 
 @pytest.fixture(scope="module")
@@ -23,9 +23,14 @@ def bill_env():
 
 
 @pytest.fixture(scope="module")
-def expert_batch(bill_env):
-    """The expert on the eval placements, 20 sampled ones and the demos' (one program)."""
-    return expert_rollouts(bill_env, 20)
+def stepper(bill_env):
+    return Stepper(bill_env)
+
+
+@pytest.fixture(scope="module")
+def expert_batch(bill_env, stepper):
+    """The expert on the eval placements, 20 sampled ones and the demos'."""
+    return expert_rollouts(bill_env, 20, stepper)
 
 
 @pytest.fixture(scope="module")
@@ -78,11 +83,10 @@ def yaw_offset(placement, demo_placement, t):
     return bp.joint_targets(placement, t) - bp.joint_targets(demo_placement, t)
 
 
-def test_open_loop_misses_and_the_oracle_yaw_offset_fixes_it(bill_env, bill_demos):
+def test_open_loop_misses_and_the_oracle_yaw_offset_fixes_it(bill_env, stepper, bill_demos):
     sampled = bill_env.sample_placements(jax.random.PRNGKey(11), 30)
     both = jnp.concatenate([jnp.asarray(bill_env.eval_placements), sampled])
-    replay = replay_policy(bill_env, bill_demos, yaw_offset)
-    open_loop, oracle = np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
+    open_loop, oracle = replay_successes(stepper, bill_demos, both, yaw_offset)
     assert open_loop[:10].mean() <= 0.3
     assert 0.2 <= open_loop[10:].mean() < 0.9  # it lifts the bills near its demo's
     assert oracle[:10].all() and oracle[10:].mean() >= 0.9
@@ -134,7 +138,7 @@ def test_camera_matches_mujoco_renderer(bill_env):
     assert scores.min() >= 0.97, scores
 
 
-def test_a_pinch_without_the_fingers_on_top_is_not_a_pick(bill_env):
+def test_a_pinch_without_the_fingers_on_top_is_not_a_pick(bill_env, stepper):
     """The expert with the fingers held 2 cm above the overhang: the thumb lifts the bill's
     near edge (higher than the expert does) but its far end stays on the stand and no
     finger holds it (MuJoCo C: the near edge 1.9 cm up, the lowest corner on the stand)."""
@@ -151,7 +155,8 @@ def test_a_pinch_without_the_fingers_on_top_is_not_a_pick(bill_env):
     def policy(s):
         return jnp.clip((goal(s.t.astype(jnp.float32)) - s.data.ctrl) / bill_env.task.step_size, -1, 1)
 
-    states, _ = jax.jit(lambda q: bill_env.rollout(policy, q))(p)
+    states, _ = stepper.rollout(policy, p[None])
+    states = jax.tree.map(lambda x: x[0], states)
     last = jax.tree.map(lambda x: x[-1], states.data)
     centre, rot = np.asarray(last.xpos[-1]), np.asarray(last.xmat[-1])
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * bp.BILL_HALF
@@ -160,8 +165,8 @@ def test_a_pinch_without_the_fingers_on_top_is_not_a_pick(bill_env):
     assert heights.max() > 0.01 and heights.min() < bp.LIFTED  # up at one edge, not clear
 
 
-def test_random_bound_actions_stay_finite():
-    assert_random_bound_actions_stay_finite("bill_pick")
+def test_random_bound_actions_stay_finite(stepper):
+    assert_random_bound_actions_stay_finite(stepper)
 
 
 def test_dense_reward_and_success_from_the_pose():

@@ -13,8 +13,8 @@ import pytest
 import envs
 from envs.tasks import bottle_cap as bc
 from envs.tasks import hand
-from tests.calibration import (assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
-                               renderer_agreement, replay_policy)
+from tests.calibration import (Stepper, assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
+                               renderer_agreement, replay_successes)
 
 
 @pytest.fixture(scope="module")
@@ -23,9 +23,14 @@ def cap_env():
 
 
 @pytest.fixture(scope="module")
-def expert_batch(cap_env):
-    """The expert on the eval placements, 20 sampled ones and the demos' (one program)."""
-    return expert_rollouts(cap_env, 20)
+def stepper(cap_env):
+    return Stepper(cap_env)
+
+
+@pytest.fixture(scope="module")
+def expert_batch(cap_env, stepper):
+    """The expert on the eval placements, 20 sampled ones and the demos'."""
+    return expert_rollouts(cap_env, 20, stepper)
 
 
 @pytest.fixture(scope="module")
@@ -78,11 +83,10 @@ def finger_offset(placement, demo_placement, t):
     return bc.joint_targets(placement, t) - bc.joint_targets(demo_placement, t)
 
 
-def test_open_loop_misses_and_the_oracle_offset_fixes_it(cap_env, cap_demos):
+def test_open_loop_misses_and_the_oracle_offset_fixes_it(cap_env, cap_demos, stepper):
     sampled = cap_env.sample_placements(jax.random.PRNGKey(11), 30)
     both = jnp.concatenate([jnp.asarray(cap_env.eval_placements), sampled])
-    replay = replay_policy(cap_env, cap_demos, finger_offset)
-    open_loop, oracle = np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
+    open_loop, oracle = replay_successes(stepper, cap_demos, both, finger_offset)
     assert open_loop[:10].mean() <= 0.3
     assert 0.2 <= open_loop[10:].mean() < 0.9  # it turns the caps near its demo's
     assert oracle[:10].all() and oracle[10:].mean() >= 0.9
@@ -135,7 +139,7 @@ def test_the_turn_shows_in_pixels(cap_demos):
         assert c1 - c0 > 2 and r1 < r0
 
 
-def test_a_last_stroke_that_stops_short_is_not_a_turn(cap_env):
+def test_a_last_stroke_that_stops_short_is_not_a_turn(cap_env, stepper):
     """The expert's last stroke held after two of its five steps: the tab is let go some
     20 degrees short of its quarter turn (MuJoCo C: 245 degrees)."""
     p = jnp.asarray(cap_env.demo_placements[0])
@@ -145,14 +149,14 @@ def test_a_last_stroke_that_stops_short_is_not_a_turn(cap_env):
         goal = bc.joint_targets(p, jnp.minimum(s.t, stop).astype(jnp.float32))
         return jnp.clip((goal - s.data.ctrl) / cap_env.task.step_size, -1, 1)
 
-    states, _ = jax.jit(lambda q: cap_env.rollout(policy, q))(p)
+    states = jax.tree.map(lambda x: x[0], stepper.rollout(policy, p[None])[0])
     turn = float(states.data.qpos[-1, bc._CAP_QPOS])
     assert not bool(states.success[-1])
     assert np.radians(180.0) < turn < bc.TURNED  # two strokes done, the third cut short
 
 
-def test_random_bound_actions_stay_finite():
-    assert_random_bound_actions_stay_finite("bottle_cap")
+def test_random_bound_actions_stay_finite(stepper):
+    assert_random_bound_actions_stay_finite(stepper)
 
 
 def test_dense_reward_and_success_from_the_turn():

@@ -13,8 +13,8 @@ import pytest
 import envs
 from envs.tasks import cube_flip as cf
 from envs.tasks import hand
-from tests.calibration import (assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
-                               renderer_agreement, replay_policy)
+from tests.calibration import (Stepper, assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
+                               renderer_agreement, replay_successes)
 
 
 @pytest.fixture(scope="module")
@@ -23,9 +23,14 @@ def cube_env():
 
 
 @pytest.fixture(scope="module")
-def expert_batch(cube_env):
-    """The expert on the eval placements, 20 sampled ones and the demos' (one program)."""
-    return expert_rollouts(cube_env, 20)
+def stepper(cube_env):
+    return Stepper(cube_env)
+
+
+@pytest.fixture(scope="module")
+def expert_batch(cube_env, stepper):
+    """The expert on the eval placements, 20 sampled ones and the demos'."""
+    return expert_rollouts(cube_env, 20, stepper)
 
 
 @pytest.fixture(scope="module")
@@ -81,11 +86,10 @@ def flex_offset(placement, demo_placement, t):
     return cf.joint_targets(placement, t) - cf.joint_targets(demo_placement, t)
 
 
-def test_open_loop_misses_and_the_oracle_flex_offset_fixes_it(cube_env, cube_demos):
+def test_open_loop_misses_and_the_oracle_flex_offset_fixes_it(cube_env, cube_demos, stepper):
     sampled = cube_env.sample_placements(jax.random.PRNGKey(11), 30)
     both = jnp.concatenate([jnp.asarray(cube_env.eval_placements), sampled])
-    replay = replay_policy(cube_env, cube_demos, flex_offset)
-    open_loop, oracle = np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
+    open_loop, oracle = replay_successes(stepper, cube_demos, both, flex_offset)
     assert open_loop[:10].mean() <= 0.3
     assert 0.2 <= open_loop[10:].mean() < 0.9  # it flips the cubes near its demo's
     assert oracle[:10].all() and oracle[10:].mean() >= 0.95
@@ -138,7 +142,7 @@ def test_the_flip_shows_in_pixels(cube_demos):
         assert _blue_pixels(pix[-1]) > 20
 
 
-def test_a_push_that_stops_short_is_not_a_flip(cube_env):
+def test_a_push_that_stops_short_is_not_a_flip(cube_env, stepper):
     """The expert's push stopped 1.2 cm early: the cube tilts and falls back."""
     p = jnp.asarray(cube_env.eval_placements[1])
     short = p.at[1].add(0.012)  # plans the push for a cube nearer the fingers
@@ -148,14 +152,14 @@ def test_a_push_that_stops_short_is_not_a_flip(cube_env):
                          cf.joint_targets(short, s.t.astype(jnp.float32)))
         return jnp.clip((goal - s.data.ctrl) / cube_env.task.step_size, -1, 1)
 
-    states, _ = jax.jit(lambda q: cube_env.rollout(policy, q))(p)
+    states = jax.tree.map(lambda x: x[0], stepper.rollout(policy, p[None])[0])
     up = np.asarray(states.data.xmat[-1, -1][:, 2])
     assert not bool(states.success[-1])
     assert up[2] > 0.9  # back on its bottom face
 
 
-def test_random_bound_actions_stay_finite():
-    assert_random_bound_actions_stay_finite("cube_flip")
+def test_random_bound_actions_stay_finite(stepper):
+    assert_random_bound_actions_stay_finite(stepper)
 
 
 def test_dense_reward_and_success_from_the_pose():

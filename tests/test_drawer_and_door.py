@@ -13,7 +13,7 @@ import pytest
 
 import envs
 from envs.tasks import door_open, drawer_open, stretch
-from tests.calibration import (assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
+from tests.calibration import (Stepper, assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
                                renderer_agreement, start_pose_replays)
 
 # per task: its module, its joint that opens (metres or radians), the success threshold,
@@ -29,9 +29,14 @@ def env(request):
 
 
 @pytest.fixture(scope="module")
-def expert_batch(env):
-    """The expert on the eval start poses, 30 sampled ones and the demo's (one program)."""
-    return expert_rollouts(env, 30)
+def stepper(env):
+    return Stepper(env)
+
+
+@pytest.fixture(scope="module")
+def expert_batch(env, stepper):
+    """The expert on the eval start poses, 30 sampled ones and the demo's."""
+    return expert_rollouts(env, 30, stepper)
 
 
 @pytest.fixture(scope="module")
@@ -69,8 +74,8 @@ def test_expert_succeeds_everywhere(env, expert_batch):
     assert demos.success.all()
 
 
-def test_open_loop_misses_and_the_oracle_offset_fixes_it(env, expert_batch):
-    open_loop, oracle = start_pose_replays(env, expert_batch[1])
+def test_open_loop_misses_and_the_oracle_offset_fixes_it(stepper, expert_batch):
+    open_loop, oracle = start_pose_replays(stepper, expert_batch[1])
     # the replay's hooks catch the bar within its tolerance of the demo's start pose, about
     # a third of the region (the paper's drawer and door: 0.2)
     assert open_loop[:10].mean() <= 0.3 and open_loop[10:].mean() <= 0.5
@@ -89,27 +94,25 @@ def test_mjx_matches_mujoco_c(env, expert_runs):
         assert qpos[-1, OPENS] > TASKS[env.task.name][2]
 
 
-def test_near_misses_leave_it_shut(env):
+def test_near_misses_leave_it_shut(env, stepper):
     """The expert's path with the gripper never closed, or with the hooks 3 cm above the
     bar's middle (closed over its end), opens it by under a quarter of the success
     threshold; the expert itself opens it."""
-    def run(lift, close):
-        def policy(s):
-            # the expert told its targets are `lift` lower than they are steers that much higher
-            a = env.expert_action(s.replace(data=s.data.replace(ctrl=s.data.ctrl.at[2].add(-lift))))
-            return a.at[3].set(jnp.where(close, a[3], 1.0))
+    def policy(s, lift_close):
+        lift, close = lift_close
+        # the expert told its targets are `lift` lower than they are steers that much higher
+        a = env.expert_action(s.replace(data=s.data.replace(ctrl=s.data.ctrl.at[2].add(-lift))))
+        return a.at[3].set(jnp.where(close, a[3], 1.0))
 
-        states, _ = env.rollout(policy, jnp.zeros(2))
-        return states.success[-1], states.data.qpos[-1, OPENS]
-
-    success, opened = jax.jit(jax.vmap(run))(jnp.array([0.0, 0.03, 0.0]), jnp.array([False, True, True]))
+    (success, qpos), _ = stepper.rollout(policy, jnp.zeros((3, 2)), keep=lambda s: (s.success, s.data.qpos),
+                                         per_episode=(jnp.array([0.0, 0.03, 0.0]), jnp.array([False, True, True])))
+    success, opened = success[:, -1], qpos[:, -1, OPENS]
     assert not bool(success[0]) and not bool(success[1]) and bool(success[2])
     assert float(opened[:2].max()) < TASKS[env.task.name][2] / 4, opened
 
 
-@pytest.mark.parametrize("name", list(TASKS))
-def test_random_bound_actions_stay_finite(name):
-    assert_random_bound_actions_stay_finite(name, n_joints=3, slack=0.01)
+def test_random_bound_actions_stay_finite(stepper):
+    assert_random_bound_actions_stay_finite(stepper, n_joints=3, slack=0.01)
 
 
 def _camera_inside_a_box(m, q):

@@ -8,13 +8,18 @@ import pytest
 
 import envs
 from envs.tasks import peg_in_cup as pic
-from tests.calibration import c_replay, expert_rollouts, replay_policy
+from tests.calibration import Stepper, c_replay, expert_rollouts, replay_successes
 
 
 @pytest.fixture(scope="module")
-def expert_runs(peg_env):
+def stepper(peg_env):
+    return Stepper(peg_env)
+
+
+@pytest.fixture(scope="module")
+def expert_runs(peg_env, stepper):
     """The expert on the eval placements then 50 sampled ones (peg_demos are the session's)."""
-    return expert_rollouts(peg_env, 50)[0]
+    return expert_rollouts(peg_env, 50, stepper)[0]
 
 
 def test_expert_succeeds_everywhere(expert_runs, peg_demos):
@@ -24,13 +29,10 @@ def test_expert_succeeds_everywhere(expert_runs, peg_demos):
     assert float(jnp.abs(actions).max()) <= 1.0
 
 
-def test_open_loop_needs_adaptation_and_oracle_offset_fixes_it(peg_env, peg_demos):
+def test_open_loop_needs_adaptation_and_oracle_offset_fixes_it(peg_env, stepper, peg_demos):
     sampled = peg_env.sample_placements(jax.random.PRNGKey(11), 50)
-    eval_p = jnp.asarray(peg_env.eval_placements)
-    replay = replay_policy(peg_env, peg_demos)
-    both = jnp.concatenate([eval_p, sampled])  # one batch: one compile
-    open_loop, oracle = np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
-    n = len(eval_p)
+    open_loop, oracle = replay_successes(stepper, peg_demos, jnp.concatenate([jnp.asarray(peg_env.eval_placements), sampled]))
+    n = len(peg_env.eval_placements)
     assert open_loop[:n].mean() <= 0.3 and open_loop[n:].mean() <= 0.3
     assert oracle.all()
 

@@ -11,7 +11,7 @@ import pytest
 import envs
 from envs.demos import collect_demos
 from envs.tasks import key_insertion as ki
-from tests.calibration import c_replay, expert_rollouts, renderer_agreement, replay_policy
+from tests.calibration import Stepper, c_replay, expert_rollouts, renderer_agreement, replay_successes
 
 
 @pytest.fixture(scope="module")
@@ -20,9 +20,14 @@ def key_env():
 
 
 @pytest.fixture(scope="module")
-def expert_batch(key_env):
-    """The expert on the eval placements, 30 sampled ones and the demo's (one program)."""
-    return expert_rollouts(key_env, 30)
+def stepper(key_env):
+    return Stepper(key_env)
+
+
+@pytest.fixture(scope="module")
+def expert_batch(key_env, stepper):
+    """The expert on the eval placements, 30 sampled ones and the demo's."""
+    return expert_rollouts(key_env, 30, stepper)
 
 
 @pytest.fixture(scope="module")
@@ -61,13 +66,10 @@ def test_expert_succeeds_everywhere(expert_batch):
     assert demos.success.all()
 
 
-def test_open_loop_misses_and_the_oracle_offset_fixes_it(key_env, expert_batch):
-    demos = expert_batch[1]
+def test_open_loop_misses_and_the_oracle_offset_fixes_it(key_env, stepper, expert_batch):
     sampled = key_env.sample_placements(jax.random.PRNGKey(11), 40)
-    eval_p = jnp.asarray(key_env.eval_placements)
-    replay = replay_policy(key_env, demos)
-    both = jnp.concatenate([eval_p, sampled])
-    open_loop, oracle = np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
+    both = jnp.concatenate([jnp.asarray(key_env.eval_placements), sampled])
+    open_loop, oracle = replay_successes(stepper, expert_batch[1], both)
     # the bar is on the eval set; over the whole region the replay goes in where the lock is
     # within its tolerance of the demo's, about a third of it (the paper's key: 0.3)
     assert open_loop[:10].mean() <= 0.3 and open_loop[10:].mean() <= 0.5
@@ -85,7 +87,7 @@ def test_mjx_matches_mujoco_c(key_env, expert_runs):
         assert tips[-1, 2] < ki.FACE_HEIGHT - ki.SUCCESS_DEPTH
 
 
-def test_a_missed_key_rests_on_the_face(key_env):
+def test_a_missed_key_rests_on_the_face(key_env, stepper):
     """Pushed down with its tip beside the slot (2.4 mm off along y), the key stays on the
     face: its tip cannot reach the success depth."""
     p = jnp.asarray(key_env.eval_placements[4])
@@ -96,7 +98,7 @@ def test_a_missed_key_rests_on_the_face(key_env):
         xy = (p + miss - tip[:2]) / key_env.task.step_size
         return jnp.clip(jnp.concatenate([xy, -jnp.ones(1)]), -1, 1)
 
-    states, _ = jax.jit(lambda q: key_env.rollout(policy, q))(p)
+    states = jax.tree.map(lambda x: x[0], stepper.rollout(policy, p[None])[0])
     tip = np.asarray(states.data.site_xpos[-1, 0])
     assert not bool(states.success[-1])
     assert tip[2] > ki.FACE_HEIGHT  # resting on the face, pressed by the servo

@@ -12,7 +12,7 @@ import pytest
 import envs
 from envs.tasks import light_switch as ls
 from envs.tasks import stretch
-from tests.calibration import (assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
+from tests.calibration import (Stepper, assert_random_bound_actions_stay_finite, c_replay, expert_rollouts,
                                renderer_agreement, start_pose_replays)
 
 
@@ -22,9 +22,14 @@ def switch_env():
 
 
 @pytest.fixture(scope="module")
-def expert_batch(switch_env):
-    """The expert on the eval start poses, 30 sampled ones and the demo's (one program)."""
-    return expert_rollouts(switch_env, 30)
+def stepper(switch_env):
+    return Stepper(switch_env)
+
+
+@pytest.fixture(scope="module")
+def expert_batch(switch_env, stepper):
+    """The expert on the eval start poses, 30 sampled ones and the demo's."""
+    return expert_rollouts(switch_env, 30, stepper)
 
 
 @pytest.fixture(scope="module")
@@ -63,8 +68,8 @@ def test_expert_succeeds_everywhere(expert_batch):
     assert demos.success.all()
 
 
-def test_open_loop_misses_and_the_oracle_offset_fixes_it(switch_env, expert_batch):
-    open_loop, oracle = start_pose_replays(switch_env, expert_batch[1])
+def test_open_loop_misses_and_the_oracle_offset_fixes_it(stepper, expert_batch):
+    open_loop, oracle = start_pose_replays(stepper, expert_batch[1])
     # over the whole region the replay presses the upper half where the lift is within its
     # tolerance of the demo's, about a third of it (the paper's switch: 0.2)
     assert open_loop[:10].mean() <= 0.3 and open_loop[10:].mean() <= 0.5
@@ -83,28 +88,24 @@ def test_mjx_matches_mujoco_c(switch_env, expert_runs):
         assert ls.ON_ANGLE + qpos[-1, ls.ROCKER_QPOS] < ls.SUCCESS_ANGLE
 
 
-def test_a_press_on_the_lower_half_leaves_it_on(switch_env):
+def test_a_press_on_the_lower_half_leaves_it_on(switch_env, stepper):
     """Pressed 2 cm below the hinge (the lower half, already in), or 2.5 cm above the
     rocker's top on the plate, the rocker stays on."""
-    def press_at(dz):
+    def press_at(s, dz):
         goal = jnp.array([ls.SWITCH[0], ls.PRESS_Y, ls.SWITCH[2] + dz])
+        tip = stretch.tip_position(s.data)
+        near = jnp.where(s.t < 8, ls.APPROACH_Y, goal[1])
+        return jnp.clip((jnp.array([goal[0], near, goal[2]]) - tip) / switch_env.task.step_size, -1, 1)
 
-        def policy(s):
-            tip = stretch.tip_position(s.data)
-            near = jnp.where(s.t < 8, ls.APPROACH_Y, goal[1])
-            return jnp.clip((jnp.array([goal[0], near, goal[2]]) - tip) / switch_env.task.step_size, -1, 1)
-
-        states, _ = switch_env.rollout(policy, jnp.zeros(2))
-        return states.success[-1], stretch.tip_position(states.data)[-1, 1]
-
-    run = jax.jit(jax.vmap(press_at))
-    success, tip_y = run(jnp.array([-0.02, 0.05, ls.PRESS_HEIGHT]))
+    (success, tips), _ = stepper.rollout(press_at, jnp.zeros((3, 2)), per_episode=jnp.array([-0.02, 0.05, ls.PRESS_HEIGHT]),
+                                         keep=lambda s: (s.success, s.data.site_xpos[:, 0]))
+    success, tip_y = success[:, -1], tips[:, -1, 1]
     assert not bool(success[0]) and not bool(success[1]) and bool(success[2])
     assert float(tip_y[1]) < ls.PLATE_FRONT  # it was pressed against the plate, not through it
 
 
-def test_random_bound_actions_stay_finite():
-    assert_random_bound_actions_stay_finite("light_switch", n_joints=3, slack=0.01)
+def test_random_bound_actions_stay_finite(stepper):
+    assert_random_bound_actions_stay_finite(stepper, n_joints=3, slack=0.01)
 
 
 def test_egocentric_camera_matches_mujoco_renderer(switch_env, expert_runs):

@@ -4,8 +4,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import envs
-from envs.demos import collect_demos
-from tests.calibration import replay_policy
+from tests.calibration import Stepper, expert_rollouts, replay_successes
 
 
 def test_one_demo_task_is_calibrated_like_peg_in_cup():
@@ -17,10 +16,10 @@ def test_one_demo_task_is_calibrated_like_peg_in_cup():
     np.testing.assert_array_equal(env.eval_placements, three.eval_placements)
     assert env.demo_placements.shape == (1, 2)
     assert np.linalg.norm(env.eval_placements - env.demo_placements, axis=-1).min() >= 0.02
-    demos = collect_demos(env)
+    stepper = Stepper(env)
+    demos = expert_rollouts(env, 0, stepper)[1]
     assert demos.success.all() and demos.pixels.shape[0] == 1
     both = jnp.concatenate([jnp.asarray(env.eval_placements), env.sample_placements(jax.random.PRNGKey(11), 50)])
-    replay = replay_policy(env, demos)
-    open_loop, oracle = np.asarray(replay(both, 0.0)), np.asarray(replay(both, 1.0))
+    open_loop, oracle = replay_successes(stepper, demos, both)
     assert open_loop[:10].mean() <= 0.3 and open_loop[10:].mean() <= 0.3
     assert oracle.all()
