@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 import envs
-from envs.demos import collect_demos
 from envs.tasks import key_insertion as ki
 from tests.calibration import Stepper, c_replay, expert_rollouts, renderer_agreement, replay_successes
 
@@ -44,7 +43,7 @@ def test_task_facts(key_env):
     assert np.all(key_env.placement_high - key_env.placement_low <= 0.0061)  # millimetres
 
 
-def test_validation_placements_are_as_far_from_the_validation_demo_as_eval_from_the_demo(key_env):
+def test_validation_placements_are_as_far_from_the_validation_demo_as_eval_from_the_demo(key_env, stepper):
     """Offsets in tolerances: the task's demo leaves half the validation placements within
     1.3 of it; the validation demo leaves none within 1 and half beyond 2, as the fixed set's
     2.1 to 2.7 from the demo; the expert's demo there goes in."""
@@ -56,7 +55,8 @@ def test_validation_placements_are_as_far_from_the_validation_demo_as_eval_from_
     far = offsets(key_env.task.validation_demo_placements[0])
     assert far.min() > 1.0 and np.median(far) >= 2.0
     assert np.linalg.norm(placements[:, None] - key_env.eval_placements[None], axis=-1).min() >= key_env.task.validation_distance
-    assert collect_demos(key_env, key_env.task.validation_demo_placements).success.all()
+    states, _ = stepper.rollout(stepper.env.expert_action, key_env.task.validation_demo_placements)
+    assert bool(states.success[:, -1].all())
 
 
 def test_expert_succeeds_everywhere(expert_batch):
