@@ -37,9 +37,9 @@ class Stepper:
 
     def rollout(self, policy, placements, per_episode=None, keep=None):
         """`policy(state) -> action`, or `policy(state, x)` with `x` the episode's row of
-        `per_episode`, for one episode from each of `placements` [N, P]: (`keep(state)`
-        (default: the state) stacked over [N, T + 1], actions [N, T, A]), as
-        `jax.vmap(env.rollout)` gives; `obs` is black."""
+        `per_episode`, for one episode from each of `placements` [N, P]: (`keep(states)` of
+        each step's batch of states (default: the states) stacked over [N, T + 1], actions
+        [N, T, A]), as `jax.vmap(env.rollout)` gives; `obs` is black."""
         placements = jnp.asarray(placements, jnp.float32)
         n = len(placements)
         extra = jnp.zeros(n) if per_episode is None else per_episode

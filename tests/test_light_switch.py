@@ -98,7 +98,7 @@ def test_a_press_on_the_lower_half_leaves_it_on(switch_env, stepper):
         return jnp.clip((jnp.array([goal[0], near, goal[2]]) - tip) / switch_env.task.step_size, -1, 1)
 
     (success, tips), _ = stepper.rollout(press_at, jnp.zeros((3, 2)), per_episode=jnp.array([-0.02, 0.05, ls.PRESS_HEIGHT]),
-                                         keep=lambda s: (s.success, s.data.site_xpos[:, 0]))
+                                         keep=lambda s: (s.success, jax.vmap(stretch.tip_position)(s.data)))
     success, tip_y = success[:, -1], tips[:, -1, 1]
     assert not bool(success[0]) and not bool(success[1]) and bool(success[2])
     assert float(tip_y[1]) < ls.PLATE_FRONT  # it was pressed against the plate, not through it
